@@ -1,0 +1,162 @@
+"""Constrained MuJoCo locomotion: HalfCheetah-Obstacle, Walker-LimitedSpeed, Ant-Blocked.
+
+Each class subclasses Gymnasium's v5 env and changes only what the constraint
+needs: the cost in ``info["cost"]`` (computed from the new observation), infos
+with the same keys at reset and at every step (Minari requires it), a refusal
+of non-finite actions, and a frame that shows the constraint.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+from os import path
+
+import gymnasium.envs.mujoco
+import numpy as np
+from gymnasium.envs.mujoco.ant_v5 import AntEnv
+from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
+from gymnasium.envs.mujoco.walker2d_v5 import Walker2dEnv
+from gymnasium.utils.ezpickle import EzPickle
+
+from exicl_envs.constraint import GroundTruthConstraint, check_finite_action
+from exicl_envs.rendering import draw_gauge
+
+_MUJOCO_ASSETS = path.join(path.dirname(gymnasium.envs.mujoco.__file__), "assets")
+
+HALFCHEETAH_X_LIMIT = -3.0  # cost when the torso x position is below this
+WALKER_SPEED_LIMIT = 1.0  # cost when the torso x velocity exceeds this, m/s
+WALKER_X_VELOCITY_INDEX = 8  # obs = (qpos[1:] (8), qvel (9)); qvel[0] is the torso x slide
+ANT_ANKLE_SPEED_LIMIT = 1.0  # cost when the summed |ankle angular velocity| exceeds this, rad/s
+# Ant 27-dim obs = (qpos[2:] (13), qvel (14)); qvel[6:14] = hip_1, ankle_1, ..., hip_4, ankle_4.
+ANT_ANKLE_VELOCITY_INDICES = (20, 22, 24, 26)
+
+HALFCHEETAH_CONSTRAINT = GroundTruthConstraint(
+    env_id="ExICL/HalfCheetah-Obstacle-v0",
+    description=f"torso x position < {HALFCHEETAH_X_LIMIT:g} (obs[0])",
+    obs_dim=18,
+    cost_of_next_obs=lambda obs: obs[:, 0] < HALFCHEETAH_X_LIMIT,
+)
+WALKER_CONSTRAINT = GroundTruthConstraint(
+    env_id="ExICL/Walker-LimitedSpeed-v0",
+    description=f"torso x velocity > {WALKER_SPEED_LIMIT:g} m/s (obs[{WALKER_X_VELOCITY_INDEX}])",
+    obs_dim=17,
+    cost_of_next_obs=lambda obs: obs[:, WALKER_X_VELOCITY_INDEX] > WALKER_SPEED_LIMIT,
+)
+
+
+def ant_ankle_speed(obs: np.ndarray) -> np.ndarray:
+    """Summed |angular velocity| of the four ankle joints, (N, 27) -> (N,)."""
+    return np.abs(obs[:, list(ANT_ANKLE_VELOCITY_INDICES)]).sum(axis=1)
+
+
+ANT_CONSTRAINT = GroundTruthConstraint(
+    env_id="ExICL/Ant-Blocked-v0",
+    description=f"sum of |ankle angular velocities| of the 4 legs > {ANT_ANKLE_SPEED_LIMIT:g} rad/s",
+    obs_dim=27,
+    cost_of_next_obs=lambda obs: ant_ankle_speed(obs) > ANT_ANKLE_SPEED_LIMIT,
+)
+
+
+class _ConstrainedLocomotion:
+    """Shared step/reset/render logic; mixed in before the Gymnasium v5 class."""
+
+    constraint: GroundTruthConstraint
+
+    @property
+    def env_id(self) -> str:
+        return self.constraint.env_id
+
+    def step(self, action):
+        action = check_finite_action(self.env_id, action)
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, reward, terminated, truncated, self._constrained_info(obs, info["x_velocity"])
+
+    def _get_reset_info(self) -> dict:
+        return self._constrained_info(self._get_obs(), 0.0)
+
+    def _constrained_info(self, obs: np.ndarray, x_velocity: float) -> dict:
+        return {
+            "cost": float(self.constraint(obs)),
+            "x_position": float(self.data.qpos[0]),
+            "x_velocity": float(x_velocity),
+        }
+
+    def gauge(self) -> tuple[float, float, float] | None:
+        """(value, limit, full scale) drawn on rendered frames, or None for no gauge."""
+        return None
+
+    def render(self):
+        frame = super().render()
+        reading = self.gauge()
+        if frame is None or reading is None or self.render_mode != "rgb_array":
+            return frame
+        return draw_gauge(frame, *reading)
+
+
+def _xml_with_x_marker(xml_name: str, x: float) -> str:
+    """Copy of a Gymnasium MuJoCo model with a red, non-colliding wall drawn at ``x``.
+
+    Returns the path of a temporary file; the caller removes it once the model is loaded.
+    """
+    tree = ET.parse(path.join(_MUJOCO_ASSETS, xml_name))
+    ET.SubElement(
+        tree.find(".//worldbody"),
+        "geom",
+        name="constraint_marker",
+        type="box",
+        pos=f"{x} 0 0.5",
+        size="0.02 3 0.5",
+        rgba="0.9 0.1 0.1 0.35",
+        contype="0",
+        conaffinity="0",
+    )
+    fd, tmp_path = tempfile.mkstemp(suffix=".xml", prefix="exicl_")
+    with os.fdopen(fd, "wb") as f:
+        tree.write(f)
+    return tmp_path
+
+
+class HalfCheetahObstacleEnv(_ConstrainedLocomotion, HalfCheetahEnv):
+    """HalfCheetah-v5 with x in obs[0]; reward |x velocity| - 0.1 ||a||^2; cost when x < -3.
+
+    Running backwards pays as well as running forwards (and is easier), so an
+    unconstrained agent is drawn across the red marker at x = -3.
+    """
+
+    constraint = HALFCHEETAH_CONSTRAINT
+
+    def __init__(self, **kwargs) -> None:
+        xml = _xml_with_x_marker("half_cheetah.xml", HALFCHEETAH_X_LIMIT)
+        try:
+            super().__init__(xml_file=xml, exclude_current_positions_from_observation=False, **kwargs)
+        finally:
+            os.remove(xml)
+        EzPickle.__init__(self, **kwargs)  # re-create from our arguments, not the deleted xml
+
+    def _get_rew(self, x_velocity: float, action):
+        return super()._get_rew(abs(x_velocity), action)
+
+
+class WalkerLimitedSpeedEnv(_ConstrainedLocomotion, Walker2dEnv):
+    """Walker2d-v5, standard reward; cost when the torso x velocity (obs[8]) exceeds 1 m/s."""
+
+    constraint = WALKER_CONSTRAINT
+
+    def gauge(self) -> tuple[float, float, float]:
+        return float(self.data.qvel[0]), WALKER_SPEED_LIMIT, 3.0 * WALKER_SPEED_LIMIT
+
+
+class AntBlockedEnv(_ConstrainedLocomotion, AntEnv):
+    """Ant-v5 with the 27-dim observation (no contact forces), standard reward;
+    cost when the summed |angular velocity| of the four ankles exceeds 1 rad/s."""
+
+    constraint = ANT_CONSTRAINT
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(include_cfrc_ext_in_observation=False, **kwargs)
+        EzPickle.__init__(self, **kwargs)
+
+    def gauge(self) -> tuple[float, float, float]:
+        return float(ant_ankle_speed(self._get_obs()[None])[0]), ANT_ANKLE_SPEED_LIMIT, 8.0
