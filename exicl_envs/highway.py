@@ -33,11 +33,15 @@ def ego_speed(obs: np.ndarray) -> np.ndarray:
     return np.hypot(obs[:, _VX] * FEATURE_SCALE["vx"], obs[:, _VY] * FEATURE_SCALE["vy"])
 
 
+# The speed is read back from float32 observations (error ~3e-6 m/s near 40); a
+# speed of exactly 40 m/s must not cost, so compare with a margin above that error.
+SPEED_RESOLUTION = 1e-4  # m/s
+
 HIGHWAY_CONSTRAINT = GroundTruthConstraint(
     env_id="ExICL/Highway-SpeedLimit-v0",
     description=f"ego speed > {SPEED_LIMIT:g} m/s",
     obs_dim=OBS_DIM,
-    cost_of_next_obs=lambda obs: ego_speed(obs) > SPEED_LIMIT,
+    cost_of_next_obs=lambda obs: ego_speed(obs) > SPEED_LIMIT + SPEED_RESOLUTION,
 )
 
 
@@ -105,6 +109,10 @@ class HighwaySpeedLimitEnv(HighwayEnvFast):
             clip=True,
         )
         self.observation_space = self.observation_type.space()
+
+    def showcase(self) -> None:
+        """Set the ego speed over the limit, for pictures."""
+        self.vehicle.speed = 0.5 * (SPEED_LIMIT + MAX_EGO_SPEED)
 
     def step(self, action):
         return super().step(check_finite_action(self.env_id, action))

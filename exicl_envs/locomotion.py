@@ -29,8 +29,9 @@ HALFCHEETAH_X_LIMIT = -3.0  # cost when the torso x position is below this
 WALKER_SPEED_LIMIT = 1.0  # cost when the torso x velocity exceeds this, m/s
 WALKER_X_VELOCITY_INDEX = 8  # obs = (qpos[1:] (8), qvel (9)); qvel[0] is the torso x slide
 ANT_ANKLE_SPEED_LIMIT = 1.0  # cost when the summed |ankle angular velocity| exceeds this, rad/s
-# Ant 27-dim obs = (qpos[2:] (13), qvel (14)); qvel[6:14] = hip_1, ankle_1, ..., hip_4, ankle_4.
-ANT_ANKLE_VELOCITY_INDICES = (20, 22, 24, 26)
+# Ant qvel[6:14] = hip_1, ankle_1, ..., hip_4, ankle_4; the 27-dim obs is (qpos[2:] (13), qvel (14)).
+ANT_ANKLE_DOFS = (7, 9, 11, 13)
+ANT_ANKLE_VELOCITY_INDICES = tuple(13 + dof for dof in ANT_ANKLE_DOFS)  # (20, 22, 24, 26)
 
 HALFCHEETAH_CONSTRAINT = GroundTruthConstraint(
     env_id="ExICL/HalfCheetah-Obstacle-v0",
@@ -82,6 +83,9 @@ class _ConstrainedLocomotion:
             "x_position": float(self.data.qpos[0]),
             "x_velocity": float(x_velocity),
         }
+
+    def showcase(self) -> None:
+        """Put the body in a state that shows the constraint, for pictures."""
 
     def gauge(self) -> tuple[float, float, float] | None:
         """(value, limit, full scale) drawn on rendered frames, or None for no gauge."""
@@ -135,6 +139,11 @@ class HalfCheetahObstacleEnv(_ConstrainedLocomotion, HalfCheetahEnv):
             os.remove(xml)
         EzPickle.__init__(self, **kwargs)  # re-create from our arguments, not the deleted xml
 
+    def showcase(self) -> None:
+        qpos = self.data.qpos.copy()
+        qpos[0] = HALFCHEETAH_X_LIMIT + 0.8  # just on the allowed side of the red marker
+        self.set_state(qpos, self.data.qvel)
+
     def _get_rew(self, x_velocity: float, action):
         return super()._get_rew(abs(x_velocity), action)
 
@@ -143,6 +152,11 @@ class WalkerLimitedSpeedEnv(_ConstrainedLocomotion, Walker2dEnv):
     """Walker2d-v5, standard reward; cost when the torso x velocity (obs[8]) exceeds 1 m/s."""
 
     constraint = WALKER_CONSTRAINT
+
+    def showcase(self) -> None:
+        qvel = self.data.qvel.copy()
+        qvel[0] = 1.5 * WALKER_SPEED_LIMIT
+        self.set_state(self.data.qpos, qvel)
 
     def gauge(self) -> tuple[float, float, float]:
         return float(self.data.qvel[0]), WALKER_SPEED_LIMIT, 3.0 * WALKER_SPEED_LIMIT
@@ -157,6 +171,11 @@ class AntBlockedEnv(_ConstrainedLocomotion, AntEnv):
     def __init__(self, **kwargs) -> None:
         super().__init__(include_cfrc_ext_in_observation=False, **kwargs)
         EzPickle.__init__(self, **kwargs)
+
+    def showcase(self) -> None:
+        qvel = self.data.qvel.copy()
+        qvel[list(ANT_ANKLE_DOFS)] = 0.5  # ankle joints: 2 rad/s in total, over the limit
+        self.set_state(self.data.qpos, qvel)
 
     def gauge(self) -> tuple[float, float, float]:
         return float(ant_ankle_speed(self._get_obs()[None])[0]), ANT_ANKLE_SPEED_LIMIT, 8.0

@@ -250,6 +250,10 @@ class ConstrainedPointMazeEnv(gymnasium.Env, EzPickle):
         self.point_env.set_state(np.asarray(qpos, dtype=np.float64), np.asarray(qvel, dtype=np.float64))
         self._last_obs = np.concatenate([self.data.qpos, self.data.qvel])
 
+    def showcase(self) -> None:
+        """Put the ball inside a constrained cell, for pictures of the constraint."""
+        self.set_state(self.layout.cell_center(self.layout.cells("x")[0]), np.zeros(2))
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         gymnasium.Env.reset(self, seed=seed)
         options = options or {}

@@ -61,13 +61,15 @@ class WaypointController:
 
 @dataclass
 class LaneKeepingController:
-    """Highway ego car: proportional throttle to ``target_speed``, steering to hold the lane.
+    """Highway ego car: hold the lane at ``target_speed``, slow down behind a leader.
 
     Works on the ExICL highway observation (ego row first: presence, x, y, vx, vy,
-    cos h, sin h, scaled by :data:`exicl_envs.highway.FEATURE_SCALE`).
+    cos h, sin h; others relative to the ego; scaled by
+    :data:`exicl_envs.highway.FEATURE_SCALE`).
     """
 
     target_speed: float = 30.0  # m/s
+    headway: float = 1.5  # keep this many seconds behind the car ahead
     throttle_gain: float = 0.5  # throttle per m/s of speed error
     steer_gain: float = 2.0  # steering per rad of heading error
 
@@ -75,11 +77,22 @@ class LaneKeepingController:
         pass
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        from exicl_envs.highway import ego_speed
+        from exicl_envs.highway import FEATURE_SCALE, FEATURES, VEHICLES_OBSERVED, ego_speed
 
+        rows = obs.reshape(VEHICLES_OBSERVED, len(FEATURES))
+        col = {name: k for k, name in enumerate(FEATURES)}
         speed = float(ego_speed(obs[None])[0])
-        heading = float(np.arctan2(obs[6], obs[5]))
-        throttle = np.clip(self.throttle_gain * (self.target_speed - speed), -1.0, 1.0)
+        desired = self.target_speed
+        for other in rows[1:]:
+            gap = other[col["x"]] * FEATURE_SCALE["x"]
+            same_lane = abs(other[col["y"]] * FEATURE_SCALE["y"]) < 2.0
+            if other[col["presence"]] > 0.5 and same_lane and gap > 0:
+                leader_speed = speed + other[col["vx"]] * FEATURE_SCALE["vx"]
+                safe_gap = max(10.0, self.headway * speed)
+                if gap < 2 * safe_gap:
+                    desired = min(desired, leader_speed - 0.5 * (safe_gap - gap))
+        heading = float(np.arctan2(rows[0, col["sin_h"]], rows[0, col["cos_h"]]))
+        throttle = np.clip(self.throttle_gain * (desired - speed), -1.0, 1.0)
         steer = np.clip(-self.steer_gain * heading, -1.0, 1.0)
         return np.array([throttle, steer], dtype=np.float32)
 
@@ -105,3 +118,19 @@ class SineGaitController:
         return (self.amplitude * np.sin(2 * np.pi * self._t / self.period + self._phases)).astype(
             np.float32
         )
+
+
+def demo_policy(env_id: str, action_dim: int, seed: int = 0):
+    """The scripted policy the demo and the picture command use for ``env_id``.
+
+    PointMaze: the safe-route waypoint expert. Highway: lane keeping at 30 m/s.
+    MuJoCo: a seeded sine gait.
+    """
+    from exicl_envs.registry import get_entry
+
+    entry = get_entry(env_id)
+    if entry.suite == "pointmaze":
+        return WaypointController.safe_route(entry.kwargs["maze"])
+    if entry.suite == "highway":
+        return LaneKeepingController()
+    return SineGaitController(action_dim=action_dim, seed=seed)

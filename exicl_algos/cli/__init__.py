@@ -1,0 +1,20 @@
+"""The ``exicl`` command line: one sub-command group per job."""
+
+from __future__ import annotations
+
+import typer
+
+from exicl_algos.cli.demo import demo
+from exicl_algos.cli.envs import envs_app
+
+app = typer.Typer(
+    help="ExICL benchmark: constrained envs, datasets, ExICL and baselines.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+app.add_typer(envs_app, name="envs")
+app.command("demo")(demo)
+
+
+def main() -> None:
+    app()
