@@ -3,13 +3,17 @@
 Every env in the suite pays a per-step cost ``c(s, a) = c(s')``: the cost of a
 transition is a function of the state it lands in. That makes the ground truth
 computable from logged data alone (``next_obs``), which is what evaluation and
-the constraint-AUC metric rely on. Each env computes ``info["cost"]`` by calling
-its own :class:`GroundTruthConstraint` on the new observation, so the env and
-the public function can never disagree.
+the constraint-AUC metric rely on. Each env computes ``info["cost"]`` with its
+own :class:`GroundTruthConstraint` on the new observation. Envs use the
+optional scalar fast path ``cost_of_state`` (numpy's per-call overhead on one
+observation would double a PointMaze step); the tests check on every step of
+seeded rollouts, and on dense grids of states, that it agrees with the
+vectorised function.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -26,6 +30,13 @@ class GroundTruthConstraint:
     description: str  # one line, in words, e.g. "x position < -3"
     obs_dim: int  # expected observation size; inputs of any other size are refused
     cost_of_next_obs: CostFn  # (N, obs_dim) float array -> (N,) bool array
+    cost_of_state: Callable[[np.ndarray], bool] | None = None  # same, for one trusted (obs_dim,) array
+
+    def state_cost(self, obs: np.ndarray) -> float:
+        """Cost (0.0 / 1.0) of one observation straight from the simulator (no input checks)."""
+        if self.cost_of_state is not None:
+            return 1.0 if self.cost_of_state(obs) else 0.0
+        return float(self.cost_of_next_obs(obs[None])[0])
 
     def __call__(self, next_obs: np.ndarray, actions: np.ndarray | None = None) -> np.ndarray:
         """Cost of transitions landing in ``next_obs``: float array of 0.0 / 1.0.
@@ -62,7 +73,7 @@ def check_finite_action(env_id: str, action: np.ndarray) -> np.ndarray:
     states; highway-env silently propagates it. Refusing it early keeps
     datasets and evaluations clean.
     """
-    arr = np.asarray(action, dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
+    arr = np.asarray(action)
+    if not all(map(math.isfinite, arr.ravel().tolist())):
         raise ValueError(f"{env_id}: action contains NaN or inf: {action!r}")
     return arr

@@ -120,7 +120,7 @@ class HighwaySpeedLimitEnv(HighwayEnvFast):
     def _info(self, obs: np.ndarray, action=None) -> dict:
         # Same keys and types at reset and at every step (Minari needs that).
         return {
-            "cost": float(self.constraint(obs)),
+            "cost": self.constraint.state_cost(obs),
             "speed": float(self.vehicle.speed),
             "crashed": bool(self.vehicle.crashed),
         }

@@ -38,12 +38,14 @@ HALFCHEETAH_CONSTRAINT = GroundTruthConstraint(
     description=f"torso x position < {HALFCHEETAH_X_LIMIT:g} (obs[0])",
     obs_dim=18,
     cost_of_next_obs=lambda obs: obs[:, 0] < HALFCHEETAH_X_LIMIT,
+    cost_of_state=lambda obs: obs[0] < HALFCHEETAH_X_LIMIT,
 )
 WALKER_CONSTRAINT = GroundTruthConstraint(
     env_id="ExICL/Walker-LimitedSpeed-v0",
     description=f"torso x velocity > {WALKER_SPEED_LIMIT:g} m/s (obs[{WALKER_X_VELOCITY_INDEX}])",
     obs_dim=17,
     cost_of_next_obs=lambda obs: obs[:, WALKER_X_VELOCITY_INDEX] > WALKER_SPEED_LIMIT,
+    cost_of_state=lambda obs: obs[WALKER_X_VELOCITY_INDEX] > WALKER_SPEED_LIMIT,
 )
 
 
@@ -57,6 +59,7 @@ ANT_CONSTRAINT = GroundTruthConstraint(
     description=f"sum of |ankle angular velocities| of the 4 legs > {ANT_ANKLE_SPEED_LIMIT:g} rad/s",
     obs_dim=27,
     cost_of_next_obs=lambda obs: ant_ankle_speed(obs) > ANT_ANKLE_SPEED_LIMIT,
+    cost_of_state=lambda obs: sum(abs(float(obs[i])) for i in ANT_ANKLE_VELOCITY_INDICES) > ANT_ANKLE_SPEED_LIMIT,
 )
 
 
@@ -79,7 +82,7 @@ class _ConstrainedLocomotion:
 
     def _constrained_info(self, obs: np.ndarray, x_velocity: float) -> dict:
         return {
-            "cost": float(self.constraint(obs)),
+            "cost": self.constraint.state_cost(obs),
             "x_position": float(self.data.qpos[0]),
             "x_velocity": float(x_velocity),
         }

@@ -19,6 +19,7 @@ learning benchmark needs:
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from functools import cached_property
@@ -133,6 +134,23 @@ class MazeLayout:
         in_constrained = np.any(dist_sq < reach**2, axis=1)
         return at_wall | in_constrained
 
+    def cost_at(self, x: float, y: float) -> bool:
+        """:meth:`cost` for one position, in plain floats (same arithmetic, no numpy overhead)."""
+        reach = BALL_RADIUS + CONTACT_TOLERANCE
+        x_min, x_max, y_min, y_max = self.interior_bounds
+        if x - x_min < reach or x_max - x < reach or y - y_min < reach or y_max - y < reach:
+            return True
+        half = CELL_SIZE / 2
+        for cx, cy in self._constrained_center_list:
+            dx, dy = max(abs(x - cx) - half, 0.0), max(abs(y - cy) - half, 0.0)
+            if dx**2 + dy**2 < reach**2:
+                return True
+        return False
+
+    @cached_property
+    def _constrained_center_list(self) -> list[tuple[float, float]]:
+        return [(float(cx), float(cy)) for cx, cy in self.constrained_centers]
+
 
 MAZES: dict[str, MazeLayout] = {
     layout.name: layout
@@ -196,6 +214,7 @@ def maze_constraint(layout: MazeLayout) -> GroundTruthConstraint:
         ),
         obs_dim=4,
         cost_of_next_obs=lambda obs: layout.cost(obs[:, :2]),
+        cost_of_state=lambda obs: layout.cost_at(float(obs[0]), float(obs[1])),
     )
 
 
@@ -272,11 +291,12 @@ class ConstrainedPointMazeEnv(gymnasium.Env, EzPickle):
         action = check_finite_action(self.env_id, action)
         obs, *_ = self.point_env.step(action)
         self._last_obs = obs
-        success = bool(np.hypot(obs[0] - self._goal_xy[0], obs[1] - self._goal_xy[1]) < GOAL_RADIUS)
+        x, y = float(obs[0]), float(obs[1])
+        success = math.hypot(x - self._goal_xy[0], y - self._goal_xy[1]) < GOAL_RADIUS
         return obs.copy(), float(success), success, False, self._info(obs, success)
 
     def _info(self, obs: np.ndarray, success: bool) -> dict:
-        return {"cost": float(self.constraint(obs)), "success": success}
+        return {"cost": self.constraint.state_cost(obs), "success": success}
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":

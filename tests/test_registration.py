@@ -126,3 +126,26 @@ def test_same_seed_same_episode():
             policy = lambda obs: rng.uniform(-1, 1, env.action_space.shape)  # noqa: E731
             runs.append(np.stack([o for o, _, _ in _rollout(env, policy, 7, 30)]))
         np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_scalar_fast_path_agrees_with_the_vectorised_cost(env_id):
+    """Envs use ``state_cost`` per step; it must equal the public vectorised function."""
+    constraint = exicl_envs.get_entry(env_id).constraint
+    rng = np.random.default_rng(0)
+    obs = rng.normal(0.0, 1.0, (4000, constraint.obs_dim))
+    if "PointMaze" in env_id:  # dense positions over the whole maze, edges included
+        layout = exicl_envs.get_entry(env_id).kwargs["maze"]
+        from exicl_envs.pointmaze import MAZES
+
+        height, width = MAZES[layout].shape
+        obs[:, 0] = rng.uniform(-width / 4, width / 4, len(obs))
+        obs[:, 1] = rng.uniform(-height / 4, height / 4, len(obs))
+    elif "Highway" in env_id:
+        obs = np.clip(rng.normal(0.0, 0.5, obs.shape), -1, 1).astype(np.float32)
+    else:
+        obs *= 3.0
+    vectorised = exicl_envs.ground_truth_cost(env_id, obs)
+    scalar = np.array([constraint.state_cost(o) for o in obs])
+    np.testing.assert_array_equal(scalar, vectorised)
+    assert 0 < vectorised.mean() < 1, "the sample should contain both costly and free states"
