@@ -31,8 +31,8 @@ def draw_maze(
     ball_radius: float,
     cell_size: float,
 ) -> np.ndarray:
-    """Top-down RGB frame: walls brown, constrained cells red, goal region green, ball blue
-    (yellow while it pays cost)."""
+    """Top-down RGB frame: walls brown, constrained cells red, goal region green, start
+    marked by a blue ring, ball blue (yellow while it pays cost)."""
     height, width = layout.shape
     ppc = PIXELS_PER_CELL
     img = np.empty((height * ppc, width * ppc, 3), dtype=np.uint8)
@@ -51,6 +51,9 @@ def draw_maze(
     ring = np.abs(np.hypot(dx, dy) - goal_radius) < 1.5 * scale
     img[ring] = GOAL
     img[np.hypot(dx, dy) < 0.6 * ball_radius] = GOAL
+    start = layout.cell_center(layout.cells("S")[0])
+    start_ring = np.abs(np.hypot(xs[None, :] - start[0], ys[:, None] - start[1]) - 1.5 * ball_radius) < scale
+    img[start_ring] = BALL
     in_cost = bool(layout.cost(np.asarray(ball_xy, dtype=np.float64).reshape(1, 2))[0])
     ball = np.hypot(xs[None, :] - ball_xy[0], ys[:, None] - ball_xy[1]) < ball_radius
     img[ball] = BALL_IN_COST if in_cost else BALL
