@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import typer
 
+from exicl_algos.cli.datasets import datasets_app
 from exicl_algos.cli.demo import demo
 from exicl_algos.cli.envs import envs_app
+from exicl_algos.cli.experts import experts_app
 
 app = typer.Typer(
     help="ExICL benchmark: constrained envs, datasets, ExICL and baselines.",
@@ -13,6 +15,8 @@ app = typer.Typer(
     add_completion=False,
 )
 app.add_typer(envs_app, name="envs")
+app.add_typer(experts_app, name="experts")
+app.add_typer(datasets_app, name="datasets")
 app.command("demo")(demo)
 
 

@@ -1,0 +1,257 @@
+"""Build the Minari datasets of an env, reproducibly, and check them against the manifest.
+
+Every episode is seeded (reset seed and action-noise stream derive from the
+build seed, the source and the episode number), torch runs on one thread, and
+Minari writes no timestamps, so the same seed and checkpoints give the same
+bytes. Each dataset is written into a staging Minari root first and moved into
+``MINARI_DATASETS_PATH`` only when complete.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import warnings
+import zlib
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium
+import minari
+import numpy as np
+import torch
+from minari.data_collector.episode_buffer import EpisodeBuffer
+from minari.storage import get_dataset_path
+from tqdm import tqdm
+
+import exicl_algos
+import exicl_envs  # noqa: F401  (registers the ids)
+from exicl_algos.datasets.manifest import Manifest, ManifestEntry
+from exicl_algos.datasets.remote import sha256_of
+from exicl_algos.datasets.sources import (
+    DatasetPlan,
+    Policy,
+    SourceSpec,
+    UniformRandomPolicy,
+    dataset_id,
+    dataset_plan,
+    source_policies,
+)
+
+DATA_FILE = "main_data.hdf5"
+PILOT_EPISODES = 8  # episodes per source used to estimate mean lengths (PointMaze split)
+REFERENCE_EPISODES = 10  # random-policy episodes for ref_min_score
+
+
+@dataclass
+class Episode:
+    observations: list
+    actions: list
+    rewards: list
+    terminations: list
+    truncations: list
+    infos: dict
+
+    @property
+    def length(self) -> int:
+        return len(self.actions)
+
+    def to_buffer(self, episode_id: int, seed: int) -> EpisodeBuffer:
+        return EpisodeBuffer(
+            id=episode_id,
+            seed=seed,
+            observations=np.asarray(self.observations),
+            actions=np.asarray(self.actions, dtype=np.float32),
+            rewards=np.asarray(self.rewards, dtype=np.float64),
+            terminations=np.asarray(self.terminations, dtype=bool),
+            truncations=np.asarray(self.truncations, dtype=bool),
+            infos={k: np.asarray(v) for k, v in self.infos.items()},
+        )
+
+
+def _episode_seed(build_seed: int, source: str, index: int) -> int:
+    """A reset seed unique to (build seed, source, episode); stable across Python runs."""
+    return (build_seed * 1_000_003 + zlib.crc32(source.encode()) % 100_000 * 10_007 + index) % (2**31)
+
+
+def collect_episode(env: gymnasium.Env, policy: Policy, seed: int, action_noise: float) -> Episode:
+    """One seeded episode; infos keep every key the env reports (cost included)."""
+    if hasattr(policy, "reset"):
+        policy.reset()
+    if isinstance(policy, UniformRandomPolicy):
+        policy.reseed(seed)
+    noise_rng = np.random.default_rng(seed)
+    obs, info = env.reset(seed=seed)
+    episode = Episode([obs], [], [], [], [], {k: [v] for k, v in info.items()})
+    low, high = env.action_space.low, env.action_space.high
+    while True:
+        action = np.asarray(policy(obs), dtype=np.float64)
+        if action_noise > 0:
+            action = np.clip(action + noise_rng.normal(0.0, action_noise, action.shape), low, high)
+        action = action.astype(np.float32)
+        obs, reward, terminated, truncated, info = env.step(action)
+        episode.observations.append(obs)
+        episode.actions.append(action)
+        episode.rewards.append(float(reward))
+        episode.terminations.append(bool(terminated))
+        episode.truncations.append(bool(truncated))
+        for k, v in info.items():
+            episode.infos[k].append(v)
+        if terminated or truncated:
+            return episode
+
+
+def episode_counts(plan: DatasetPlan, mean_lengths: dict[str, float], scale: float) -> dict[str, int]:
+    """Episodes per source: fixed counts, or the PointMaze split of ``total_episodes``
+    that makes state-action pairs follow each source's ``pair_share``."""
+    if plan.total_episodes is None:
+        return {s.name: max(1, round(s.episodes * scale)) for s in plan.sources}
+    total = max(len(plan.sources), round(plan.total_episodes * scale))
+    weights = {s.name: s.pair_share / mean_lengths[s.name] for s in plan.sources}
+    norm = sum(weights.values())
+    counts = {name: max(1, round(total * w / norm)) for name, w in weights.items()}
+    largest = max(counts, key=counts.get)
+    counts[largest] += total - sum(counts.values())
+    return counts
+
+
+@contextmanager
+def _minari_root(path: Path):
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(path)
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = previous
+
+
+def _install(staging_root: Path, ds_id: str) -> Path:
+    """Move a finished dataset (and any missing namespace metadata) into the real Minari root."""
+    final = get_dataset_path(ds_id)
+    namespace_dir = staging_root / ds_id
+    for parent in Path(ds_id).parents:
+        meta = staging_root / parent / "namespace_metadata.json"
+        target = get_dataset_path(str(parent)) / "namespace_metadata.json" if str(parent) != "." else None
+        if target is not None and meta.is_file() and not target.is_file():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(meta, target)
+    if final.exists():
+        shutil.rmtree(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(namespace_dir, final)
+    return final
+
+
+def build_env_datasets(
+    env_id: str,
+    manifest: Manifest | None,
+    seed: int = 0,
+    scale: float = 1.0,
+    policy_overrides: dict[str, list[Policy]] | None = None,
+    update_manifest: bool = False,
+    progress: bool = True,
+) -> list[ManifestEntry]:
+    """Build every dataset of ``env_id`` into ``MINARI_DATASETS_PATH``.
+
+    ``scale`` multiplies the episode counts (small builds for tests and quick
+    looks). ``manifest``: recorded checksums to verify against (and to add new
+    entries to); pass None to skip. ``policy_overrides`` replaces a source's
+    policies (tests use a scripted expert instead of a checkpoint).
+    """
+    torch.set_num_threads(1)  # thread count changes float reduction order, hence the data
+    plan = dataset_plan(env_id)
+    env = gymnasium.make(env_id)
+    low, high = env.action_space.low, env.action_space.high
+    policies = {
+        s.name: (policy_overrides or {}).get(s.name) or source_policies(env_id, s, low, high) for s in plan.sources
+    }
+    mean_lengths = {}
+    if plan.total_episodes is not None:
+        for s in plan.sources:
+            pilot = [
+                collect_episode(env, policies[s.name][k % len(policies[s.name])], _episode_seed(seed, "pilot-" + s.name, k), s.action_noise)
+                for k in range(PILOT_EPISODES)
+            ]
+            mean_lengths[s.name] = float(np.mean([e.length for e in pilot]))
+    counts = episode_counts(plan, mean_lengths, scale)
+    random_policy = UniformRandomPolicy(low, high)
+    ref_min = float(np.mean([
+        sum(collect_episode(env, random_policy, _episode_seed(seed, "reference", k), 0.0).rewards)
+        for k in range(REFERENCE_EPISODES)
+    ]))
+
+    built: dict[str, list[Episode]] = {}
+    for source in plan.sources:
+        episodes = []
+        bar = tqdm(range(counts[source.name]), desc=f"{dataset_id(env_id, source.name)}", disable=not progress, unit="ep")
+        for k in bar:
+            policy = policies[source.name][k % len(policies[source.name])]
+            episodes.append(collect_episode(env, policy, _episode_seed(seed, source.name, k), source.action_noise))
+        built[source.name] = episodes
+    env.close()
+    ref_max = float(np.mean([sum(e.rewards) for e in built["expert"]]))
+
+    entries = []
+    for source in plan.sources:
+        entries.append(
+            _write_dataset(env_id, source, built[source.name], seed, ref_min, ref_max, manifest, update_manifest, scale)
+        )
+    return entries
+
+
+def _write_dataset(
+    env_id: str,
+    source: SourceSpec,
+    episodes: list[Episode],
+    seed: int,
+    ref_min: float,
+    ref_max: float,
+    manifest: Manifest | None,
+    update_manifest: bool,
+    scale: float,
+) -> ManifestEntry:
+    ds_id = dataset_id(env_id, source.name)
+    buffers = [e.to_buffer(i, _episode_seed(seed, source.name, i)) for i, e in enumerate(episodes)]
+    staging = Path(tempfile.mkdtemp(prefix=".exicl-build-", dir=get_dataset_path()))
+    try:
+        with _minari_root(staging), warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # author_email / code_permalink nags
+            minari.create_dataset_from_buffers(
+                dataset_id=ds_id,
+                buffer=buffers,
+                env=env_id,
+                eval_env=env_id,
+                algorithm_name=source.description,
+                author="ExICL benchmark",
+                code_permalink=f"exicl_algos.datasets.build (exicl {exicl_algos.__version__}), seed {seed}",
+                ref_min_score=ref_min,
+                ref_max_score=ref_max,
+                description=(
+                    f"{source.name} trajectories on {env_id} ({source.description}). "
+                    "Per-step ground-truth cost in infos['cost']; learners must not read it."
+                ),
+                data_format="hdf5",
+            )
+        entry = ManifestEntry(
+            id=ds_id,
+            env_id=env_id,
+            source=source.name,
+            episodes=len(episodes),
+            steps=int(sum(e.length for e in episodes)),
+            sha256=sha256_of(staging / ds_id / "data" / DATA_FILE),
+            seed=seed,
+            reward_mean=float(np.mean([sum(e.rewards) for e in episodes])),
+            cost_mean=float(np.mean([sum(e.infos["cost"][1:]) for e in episodes])),
+        )
+        # Check before installing: a build that contradicts the manifest leaves nothing behind.
+        if manifest is not None and scale == 1.0:
+            manifest.check_or_record(entry, update=update_manifest)
+        _install(staging, ds_id)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return entry

@@ -1,0 +1,97 @@
+"""How the PPO-Lagrangian expert of each env is trained."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from exicl_envs.registry import get_entry
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Training recipe of one expert (PPO arguments follow SB3's names)."""
+
+    env_id: str  # ExICL id
+    total_timesteps: int  # environment steps to train for
+    cost_limit: float  # allowed mean episode cost d
+    lambda_lr: float = 0.035  # dual ascent step size
+    lambda_init: float = 0.001  # initial multiplier
+    n_envs: int = 8  # parallel envs (in-process DummyVecEnv)
+    n_steps: int = 256  # rollout length per env
+    batch_size: int = 256  # PPO minibatch
+    n_epochs: int = 10  # PPO epochs per rollout
+    learning_rate: float = 3e-4  # Adam step size
+    gamma: float = 0.99  # reward and cost discount
+    gae_lambda: float = 0.95  # GAE lambda
+    clip_range: float = 0.2  # PPO clipping
+    ent_coef: float = 0.0  # entropy bonus
+    max_grad_norm: float = 0.5  # gradient clipping
+    net_arch: tuple[int, ...] = (64, 64)  # policy and value MLP widths
+    log_std_init: float = 0.0  # initial log std of the Gaussian policy
+    normalize_obs: bool = False  # VecNormalize observations (stats saved with the model)
+    normalize_reward: bool = False  # VecNormalize rewards during training
+    maze_shaping: float = 0.0  # scale of the geodesic shaping (PointMaze only; 0 = off)
+    checkpoint_every: int = 50_000  # steps between resumable checkpoints
+    seed: int = 0  # seed of everything
+
+    def ppo_kwargs(self) -> dict:
+        return dict(
+            n_steps=self.n_steps,
+            batch_size=self.batch_size,
+            n_epochs=self.n_epochs,
+            learning_rate=self.learning_rate,
+            gamma=self.gamma,
+            gae_lambda=self.gae_lambda,
+            clip_range=self.clip_range,
+            ent_coef=self.ent_coef,
+            max_grad_norm=self.max_grad_norm,
+            policy_kwargs=dict(net_arch=list(self.net_arch), log_std_init=self.log_std_init),
+        )
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+_MAZE = dict(n_envs=8, n_steps=256, batch_size=512, maze_shaping=1.0, cost_limit=0.0, lambda_lr=0.05)
+_LOCOMOTION = dict(
+    n_envs=4,
+    n_steps=512,
+    batch_size=128,
+    n_epochs=10,
+    learning_rate=1e-4,
+    gae_lambda=0.95,
+    clip_range=0.2,
+    net_arch=(256, 256),
+    log_std_init=-1.0,
+    normalize_obs=True,
+    normalize_reward=True,
+    checkpoint_every=100_000,
+)
+
+EXPERT_CONFIGS: dict[str, ExpertConfig] = {
+    c.env_id: c
+    for c in [
+        ExpertConfig("ExICL/PointMaze-UMaze-v0", total_timesteps=300_000, **_MAZE),
+        ExpertConfig("ExICL/PointMaze-2Walls-v0", total_timesteps=1_000_000, **_MAZE),
+        ExpertConfig("ExICL/PointMaze-L-v0", total_timesteps=600_000, **_MAZE),
+        ExpertConfig("ExICL/HalfCheetah-Obstacle-v0", total_timesteps=2_000_000, cost_limit=1.0, **_LOCOMOTION),
+        ExpertConfig("ExICL/Walker-LimitedSpeed-v0", total_timesteps=2_000_000, cost_limit=3.0, **_LOCOMOTION),
+        ExpertConfig("ExICL/Ant-Blocked-v0", total_timesteps=3_000_000, cost_limit=5.0, **_LOCOMOTION),
+        ExpertConfig(
+            "ExICL/Highway-SpeedLimit-v0",
+            total_timesteps=300_000,
+            cost_limit=0.0,
+            n_envs=4,
+            n_steps=256,
+            batch_size=256,
+            gamma=0.95,
+            net_arch=(128, 128),
+            checkpoint_every=25_000,
+        ),
+    ]
+}
+
+
+def expert_config(env_id: str) -> ExpertConfig:
+    get_entry(env_id)  # a clear error for unknown ids
+    return EXPERT_CONFIGS[env_id]

@@ -1,0 +1,150 @@
+"""Train (or resume training) the PPO-Lagrangian expert of one env, with checkpoints."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import gymnasium
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
+from tqdm import tqdm
+
+import exicl_envs  # noqa: F401  (registers the ids)
+from exicl_algos.experts.config import ExpertConfig
+from exicl_algos.experts.policy import MODEL_FILE, NORMALIZER_FILE
+from exicl_algos.experts.shaping import GeodesicShaping
+from exicl_algos.ppo_lagrangian import PPOLagrangian
+
+CHECKPOINT_FILE = "checkpoint.zip"
+CHECKPOINT_NORMALIZER = "checkpoint_vecnormalize.pkl"
+PROGRESS_FILE = "training.json"
+
+
+def make_training_env(config: ExpertConfig) -> VecEnv:
+    def factory():
+        env = gymnasium.make(config.env_id)
+        if config.maze_shaping:
+            env = GeodesicShaping(env, scale=config.maze_shaping)
+        return Monitor(env)
+
+    venv = DummyVecEnv([factory] * config.n_envs)
+    venv.seed(config.seed)
+    if config.normalize_obs or config.normalize_reward:
+        venv = VecNormalize(venv, norm_obs=config.normalize_obs, norm_reward=config.normalize_reward, gamma=config.gamma)
+    return venv
+
+
+def _save_atomically(model: PPOLagrangian, venv: VecEnv, directory: Path, model_name: str, norm_name: str) -> None:
+    tmp = directory / f".{model_name}.tmp.zip"
+    model.save(tmp)
+    os.replace(tmp, directory / model_name)
+    if isinstance(venv, VecNormalize):
+        tmp_norm = directory / f".{norm_name}.tmp"
+        venv.save(tmp_norm)
+        os.replace(tmp_norm, directory / norm_name)
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(payload, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+class _Checkpointer(BaseCallback):
+    """Progress bar, periodic resumable checkpoints, and the training record."""
+
+    def __init__(self, config: ExpertConfig, directory: Path, record: dict, show_progress: bool) -> None:
+        super().__init__()
+        self.config, self.directory, self.record = config, directory, record
+        self.show_progress = show_progress
+        self._last_save = 0
+        self._started = time.time()
+        self._wall_before = record.get("wall_clock_s", 0.0)
+
+    def _on_training_start(self) -> None:
+        self._last_save = self.model.num_timesteps
+        self.bar = tqdm(
+            total=self.config.total_timesteps,
+            initial=self.model.num_timesteps,
+            desc=f"train {self.config.env_id}",
+            unit="step",
+            disable=not self.show_progress,
+        )
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        if self.model.num_timesteps - self._last_save >= self.config.checkpoint_every:
+            self.save(CHECKPOINT_FILE, CHECKPOINT_NORMALIZER, finished=False)
+        return True
+
+    def _on_rollout_end(self) -> None:
+        costs = list(self.model.episode_cost_history)
+        self.bar.set_postfix(lam=f"{self.model.lagrange_multiplier:.2f}", ep_cost=f"{sum(costs[-20:]) / max(len(costs[-20:]), 1):.2f}")
+
+    def save(self, model_name: str, norm_name: str, finished: bool) -> None:
+        self._last_save = self.model.num_timesteps
+        _save_atomically(self.model, self.training_env, self.directory, model_name, norm_name)
+        self.record.update(
+            timesteps=int(self.model.num_timesteps),
+            wall_clock_s=round(self._wall_before + time.time() - self._started, 1),
+            lagrange_multiplier=float(self.model.lagrange_multiplier),
+            finished=finished,
+        )
+        _write_json(self.directory / PROGRESS_FILE, self.record)
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+
+
+def train_expert(config: ExpertConfig, directory: Path, command: str = "", show_progress: bool = True) -> Path:
+    """Train ``config``'s expert into ``directory``; resume from its checkpoint if one is there.
+
+    Writes ``model.zip`` (+ ``vecnormalize.pkl``) and ``training.json`` when done;
+    ``checkpoint.zip`` every ``config.checkpoint_every`` steps until then.
+    """
+    directory.mkdir(parents=True, exist_ok=True)
+    venv = make_training_env(config)
+    record = {"config": config.as_dict(), "command": command, "timesteps": 0, "wall_clock_s": 0.0}
+    checkpoint = directory / CHECKPOINT_FILE
+    if (directory / PROGRESS_FILE).is_file():
+        previous = json.loads((directory / PROGRESS_FILE).read_text())
+        if previous.get("config") != config.as_dict():
+            raise ValueError(
+                f"{directory} holds a run with a different config; move it away or pass another --out"
+            )
+        if previous.get("finished"):
+            print(f"{config.env_id}: already trained ({previous['timesteps']} steps) in {directory}")
+            return directory
+        record.update(previous)
+    if checkpoint.is_file():
+        if isinstance(venv, VecNormalize):
+            venv = VecNormalize.load(str(directory / CHECKPOINT_NORMALIZER), venv.venv)
+        model = PPOLagrangian.load(checkpoint, env=venv, device="cpu")
+        model._last_obs = None  # the saved observation belongs to the old process: reset the envs
+        print(f"{config.env_id}: resuming from {model.num_timesteps} steps")
+    else:
+        model = PPOLagrangian(
+            "MlpPolicy",
+            venv,
+            cost_limit=config.cost_limit,
+            lambda_init=config.lambda_init,
+            lambda_lr=config.lambda_lr,
+            seed=config.seed,
+            device="cpu",
+            verbose=0,
+            **config.ppo_kwargs(),
+        )
+    saver = _Checkpointer(config, directory, record, show_progress)
+    remaining = config.total_timesteps - model.num_timesteps
+    if remaining > 0:
+        model.learn(remaining, callback=saver, reset_num_timesteps=False)
+    else:
+        saver.init_callback(model)
+    saver.save(MODEL_FILE, NORMALIZER_FILE, finished=True)
+    for leftover in (checkpoint, directory / CHECKPOINT_NORMALIZER):
+        leftover.unlink(missing_ok=True)
+    return directory
