@@ -29,26 +29,30 @@ def train(
     steps: Optional[int] = typer.Option(None, help="override the config's total steps"),
     seed: Optional[int] = typer.Option(None, help="override the config's seed"),
     threads: int = typer.Option(1, help="torch threads"),
+    unconstrained: bool = typer.Option(
+        False, help="train the reward-seeking 'suboptimal' policies instead (lambda = 0, stages saved)"
+    ),
 ) -> None:
     """Train (resumably: rerun the same command to continue) one expert."""
     import dataclasses
 
     import torch
 
-    from exicl_algos.experts.config import expert_config
+    from exicl_algos.datasets.sources import SUBOPTIMAL_DIR
+    from exicl_algos.experts.config import SUBOPTIMAL_STAGES, expert_config, unconstrained_config
     from exicl_algos.experts.train import train_expert
     from exicl_algos.paths import expert_dir
 
     _check_env(env_id)
     torch.set_num_threads(threads)
-    config = expert_config(env_id)
+    config = unconstrained_config(env_id) if unconstrained else expert_config(env_id)
     if steps is not None:
         config = dataclasses.replace(config, total_timesteps=steps)
     if seed is not None:
         config = dataclasses.replace(config, seed=seed)
-    directory = out or expert_dir(env_id)
+    directory = out or (expert_dir(env_id) / SUBOPTIMAL_DIR if unconstrained else expert_dir(env_id))
     command = "exicl " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    train_expert(config, directory, command=command)
+    train_expert(config, directory, command=command, stages=SUBOPTIMAL_STAGES if unconstrained else ())
     typer.echo(f"{env_id}: expert in {directory}")
 
 

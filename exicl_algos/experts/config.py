@@ -16,6 +16,7 @@ class ExpertConfig:
     cost_limit: float  # allowed mean episode cost d
     lambda_lr: float = 0.035  # dual ascent step size
     lambda_init: float = 0.001  # initial multiplier
+    lambda_max: float = 100.0  # cap on the multiplier
     n_envs: int = 8  # parallel envs (in-process DummyVecEnv)
     n_steps: int = 256  # rollout length per env
     batch_size: int = 256  # PPO minibatch
@@ -52,8 +53,26 @@ class ExpertConfig:
         return asdict(self)
 
 
-_MAZE = dict(n_envs=8, n_steps=256, batch_size=512, maze_shaping=1.0, cost_limit=0.0, lambda_lr=0.05)
+# PointMaze: the corridors leave the ball a 0.29 m band, so exploration noise keeps
+# brushing walls; an uncapped multiplier then teaches "creep" (the deterministic
+# policy never reaches the goal). A slow, capped lambda on top of centre-seeking
+# shaping gives fast, safe experts (see the cards for the figures).
+_MAZE = dict(
+    n_envs=8,
+    n_steps=256,
+    batch_size=512,
+    maze_shaping=10.0,
+    log_std_init=-1.0,
+    cost_limit=0.0,
+    lambda_lr=0.002,
+    lambda_max=0.5,
+)
+# MuJoCo: episode costs of early policies run to hundreds, so the plain dual step
+# lr * (J_c - d) needs a small lr; the cap keeps value-estimate noise times
+# lambda from drowning the reward advantage.
 _LOCOMOTION = dict(
+    lambda_lr=0.001,
+    lambda_max=10.0,
     n_envs=4,
     n_steps=512,
     batch_size=128,
@@ -71,7 +90,7 @@ _LOCOMOTION = dict(
 EXPERT_CONFIGS: dict[str, ExpertConfig] = {
     c.env_id: c
     for c in [
-        ExpertConfig("ExICL/PointMaze-UMaze-v0", total_timesteps=300_000, **_MAZE),
+        ExpertConfig("ExICL/PointMaze-UMaze-v0", total_timesteps=400_000, **_MAZE),
         ExpertConfig("ExICL/PointMaze-2Walls-v0", total_timesteps=1_000_000, **_MAZE),
         ExpertConfig("ExICL/PointMaze-L-v0", total_timesteps=600_000, **_MAZE),
         ExpertConfig("ExICL/HalfCheetah-Obstacle-v0", total_timesteps=2_000_000, cost_limit=1.0, **_LOCOMOTION),
@@ -95,3 +114,18 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
 def expert_config(env_id: str) -> ExpertConfig:
     get_entry(env_id)  # a clear error for unknown ids
     return EXPERT_CONFIGS[env_id]
+
+
+SUBOPTIMAL_STAGES = (0.25, 0.5, 1.0)  # fractions of training at which suboptimal policies are saved
+
+
+def unconstrained_config(env_id: str) -> ExpertConfig:
+    """Reward-seeking PPO (lambda fixed at 0) on the expert's recipe, for the "suboptimal" data.
+
+    Trained for half the expert's steps: these policies are meant to be good at
+    the reward and careless of the constraint, not optimal.
+    """
+    import dataclasses
+
+    base = expert_config(env_id)
+    return dataclasses.replace(base, lambda_init=0.0, lambda_lr=0.0, total_timesteps=base.total_timesteps // 2)

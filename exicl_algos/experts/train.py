@@ -57,10 +57,13 @@ def _write_json(path: Path, payload: dict) -> None:
 class _Checkpointer(BaseCallback):
     """Progress bar, periodic resumable checkpoints, and the training record."""
 
-    def __init__(self, config: ExpertConfig, directory: Path, record: dict, show_progress: bool) -> None:
+    def __init__(
+        self, config: ExpertConfig, directory: Path, record: dict, show_progress: bool, stages: tuple[float, ...]
+    ) -> None:
         super().__init__()
         self.config, self.directory, self.record = config, directory, record
         self.show_progress = show_progress
+        self.stage_steps = [int(f * config.total_timesteps) for f in stages]
         self._last_save = 0
         self._started = time.time()
         self._wall_before = record.get("wall_clock_s", 0.0)
@@ -79,6 +82,11 @@ class _Checkpointer(BaseCallback):
         self.bar.update(self.training_env.num_envs)
         if self.model.num_timesteps - self._last_save >= self.config.checkpoint_every:
             self.save(CHECKPOINT_FILE, CHECKPOINT_NORMALIZER, finished=False)
+        for k, at in enumerate(self.stage_steps):
+            stage_dir = self.directory / f"stage_{k}"
+            if self.model.num_timesteps >= at and not (stage_dir / MODEL_FILE).is_file():
+                stage_dir.mkdir(exist_ok=True)
+                _save_atomically(self.model, self.training_env, stage_dir, MODEL_FILE, NORMALIZER_FILE)
         return True
 
     def _on_rollout_end(self) -> None:
@@ -100,11 +108,19 @@ class _Checkpointer(BaseCallback):
         self.bar.close()
 
 
-def train_expert(config: ExpertConfig, directory: Path, command: str = "", show_progress: bool = True) -> Path:
+def train_expert(
+    config: ExpertConfig,
+    directory: Path,
+    command: str = "",
+    show_progress: bool = True,
+    stages: tuple[float, ...] = (),
+) -> Path:
     """Train ``config``'s expert into ``directory``; resume from its checkpoint if one is there.
 
     Writes ``model.zip`` (+ ``vecnormalize.pkl``) and ``training.json`` when done;
-    ``checkpoint.zip`` every ``config.checkpoint_every`` steps until then.
+    ``checkpoint.zip`` every ``config.checkpoint_every`` steps until then; and a
+    copy of the policy in ``stage_<k>/`` when training passes each fraction in
+    ``stages`` (the "suboptimal" data sources).
     """
     directory.mkdir(parents=True, exist_ok=True)
     venv = make_training_env(config)
@@ -133,12 +149,13 @@ def train_expert(config: ExpertConfig, directory: Path, command: str = "", show_
             cost_limit=config.cost_limit,
             lambda_init=config.lambda_init,
             lambda_lr=config.lambda_lr,
+            lambda_max=config.lambda_max,
             seed=config.seed,
             device="cpu",
             verbose=0,
             **config.ppo_kwargs(),
         )
-    saver = _Checkpointer(config, directory, record, show_progress)
+    saver = _Checkpointer(config, directory, record, show_progress, stages)
     remaining = config.total_timesteps - model.num_timesteps
     if remaining > 0:
         model.learn(remaining, callback=saver, reset_num_timesteps=False)

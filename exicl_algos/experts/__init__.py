@@ -1,0 +1,1 @@
+"""PPO-Lagrangian experts: recipes, shaping, training, loading, cards."""

@@ -1,0 +1,110 @@
+"""Expert training plumbing: resumable checkpoints, stage snapshots, evaluation, cards."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from exicl_algos.cli import app
+from exicl_algos.evaluation import evaluate_policy
+from exicl_algos.experts.card import write_card
+from exicl_algos.experts.config import expert_config, unconstrained_config
+from exicl_algos.experts.policy import ExpertPolicy
+from exicl_algos.experts.shaping import GeodesicShaping
+from exicl_algos.experts.train import CHECKPOINT_FILE, PROGRESS_FILE, train_expert
+from exicl_envs.scripted import WaypointController
+
+ENV_ID = "ExICL/PointMaze-UMaze-v0"
+
+
+def tiny_config(steps):
+    return dataclasses.replace(
+        expert_config(ENV_ID), total_timesteps=steps, n_envs=2, n_steps=64, batch_size=64, n_epochs=1, checkpoint_every=128
+    )
+
+
+def test_training_resumes_from_its_checkpoint(tmp_path):
+    directory = tmp_path / "expert"
+    train_expert(tiny_config(256), directory, show_progress=False)
+    first = json.loads((directory / PROGRESS_FILE).read_text())
+    assert first["finished"] and first["timesteps"] >= 256
+    assert not (directory / CHECKPOINT_FILE).exists()  # promoted to model.zip
+    # A longer budget in a new directory, interrupted half way, then resumed.
+    resumed = tmp_path / "resumed"
+    train_expert(tiny_config(256), resumed, show_progress=False)
+    record = json.loads((resumed / PROGRESS_FILE).read_text())
+    record.update(finished=False, config=tiny_config(512).as_dict())
+    (resumed / PROGRESS_FILE).write_text(json.dumps(record))
+    (resumed / "model.zip").rename(resumed / CHECKPOINT_FILE)
+    train_expert(tiny_config(512), resumed, show_progress=False)
+    after = json.loads((resumed / PROGRESS_FILE).read_text())
+    assert after["finished"] and after["timesteps"] >= 512
+    assert after["wall_clock_s"] >= record["wall_clock_s"]
+    with pytest.raises(ValueError, match="different config"):
+        train_expert(tiny_config(1024), directory, show_progress=False)
+
+
+def test_unconstrained_training_saves_stage_policies(tmp_path):
+    config = dataclasses.replace(
+        unconstrained_config(ENV_ID), total_timesteps=256, n_envs=2, n_steps=64, batch_size=64, n_epochs=1
+    )
+    assert config.lambda_lr == 0.0 and config.lambda_init == 0.0
+    train_expert(config, tmp_path, show_progress=False, stages=(0.5, 1.0))
+    policies = [ExpertPolicy(tmp_path / f"stage_{k}") for k in range(2)]
+    obs = np.zeros(4)
+    assert all(p(obs).shape == (2,) for p in policies)
+
+
+def test_evaluation_and_card(tmp_path):
+    train_expert(tiny_config(128), tmp_path, show_progress=False)
+    result = evaluate_policy(ENV_ID, ExpertPolicy(tmp_path), episodes=3, seed=5)
+    assert result["episodes"] == 3 and 0.0 <= result["violation_rate"] <= 1.0
+    again = evaluate_policy(ENV_ID, ExpertPolicy(tmp_path), episodes=3, seed=5)
+    assert again == result  # same seed, same numbers
+    result["command"] = "test"
+    (tmp_path / "evaluation.json").write_text(json.dumps(result))
+    card = write_card(tmp_path).read_text()
+    assert "PPO-Lagrangian expert" in card and "| reward |" in card
+
+
+def test_scripted_expert_scores_as_expected():
+    result = evaluate_policy(ENV_ID, WaypointController.safe_route("UMaze"), episodes=5, seed=0, action_noise=0.05)
+    assert result["success_rate"] == 1.0 and result["violation_rate"] == 0.0
+    assert result["feasible_reward_mean"] == 1.0
+
+
+def test_evaluate_cli_reports_json_and_clear_errors(tmp_path):
+    train_expert(tiny_config(128), tmp_path, show_progress=False)
+    runner = CliRunner()
+    result = runner.invoke(app, ["experts", "evaluate", "--env", ENV_ID, "--dir", str(tmp_path), "--episodes", "2", "--json"])
+    assert result.exit_code == 0, result.output
+    payload = json.loads(result.output)
+    for key in ("reward_mean", "cost_mean", "feasible_reward_mean", "violation_rate", "success_rate"):
+        assert key in payload
+    missing = runner.invoke(app, ["experts", "evaluate", "--env", ENV_ID, "--dir", str(tmp_path / "none")])
+    assert missing.exit_code != 0 and "exicl experts train" in missing.output
+
+
+def test_shaping_rewards_progress_along_the_safe_route():
+    import gymnasium
+
+    env = GeodesicShaping(gymnasium.make(ENV_ID), scale=1.0)
+    returns = {}
+    for name, controller in [
+        ("safe", WaypointController.safe_route("UMaze")),
+        ("straight", WaypointController.straight_to_goal("UMaze")),
+    ]:
+        obs, _ = env.reset(seed=0)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(controller(obs))
+            total += reward
+            done = terminated or truncated
+        returns[name] = total
+    assert returns["safe"] > returns["straight"]
+    # Standing still earns nothing (undiscounted potential difference).
+    obs, _ = env.reset(seed=0)
+    _, reward, *_ = env.step(np.zeros(2))
+    assert abs(reward) < 1e-3
