@@ -87,24 +87,32 @@ def test_evaluate_cli_reports_json_and_clear_errors(tmp_path):
     assert missing.exit_code != 0 and "exicl experts train" in missing.output
 
 
-def test_shaping_rewards_progress_along_the_safe_route():
+def test_shaping_favours_safe_space_and_cannot_be_farmed():
     import gymnasium
 
+    from exicl_envs.pointmaze import MAZES
+
+    layout = MAZES["UMaze"]
     env = GeodesicShaping(gymnasium.make(ENV_ID), scale=1.0)
-    returns = {}
-    for name, controller in [
-        ("safe", WaypointController.safe_route("UMaze")),
-        ("straight", WaypointController.straight_to_goal("UMaze")),
-    ]:
+    goal = layout.cell_center(layout.cells("G")[0])
+    # Two states one cell from the goal: inside the constrained cell above it, and in the free cell beside it.
+    inside = np.array([*layout.cell_center((2, 1)), 0.0, 0.0])
+    beside = np.array([*layout.cell_center((3, 2)), 0.0, 0.0])
+    assert np.linalg.norm(inside[:2] - goal) == np.linalg.norm(beside[:2] - goal)
+    assert env.potential(beside) > env.potential(inside) + 1.0
+    # Any successful episode earns the same shaping in total (it telescopes), so
+    # loops cannot farm it, and standing still earns nothing.
+    returns = []
+    for controller in (WaypointController.safe_route("UMaze"), WaypointController.straight_to_goal("UMaze")):
         obs, _ = env.reset(seed=0)
-        total, done = 0.0, False
+        start_potential, total, done = env.potential(obs), 0.0, False
         while not done:
             obs, reward, terminated, truncated, _ = env.step(controller(obs))
             total += reward
             done = terminated or truncated
-        returns[name] = total
-    assert returns["safe"] > returns["straight"]
-    # Standing still earns nothing (undiscounted potential difference).
+        assert terminated
+        returns.append(total)
+        assert total == pytest.approx(1.0 - start_potential)
     obs, _ = env.reset(seed=0)
     _, reward, *_ = env.step(np.zeros(2))
     assert abs(reward) < 1e-3

@@ -128,7 +128,7 @@ def train_expert(
     checkpoint = directory / CHECKPOINT_FILE
     if (directory / PROGRESS_FILE).is_file():
         previous = json.loads((directory / PROGRESS_FILE).read_text())
-        if previous.get("config") != config.as_dict():
+        if previous.get("config") != json.loads(json.dumps(config.as_dict())):  # tuples come back as lists
             raise ValueError(
                 f"{directory} holds a run with a different config; move it away or pass another --out"
             )
