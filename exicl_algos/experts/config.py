@@ -32,6 +32,7 @@ class ExpertConfig:
     normalize_obs: bool = False  # VecNormalize observations (stats saved with the model)
     normalize_reward: bool = False  # VecNormalize rewards during training
     maze_shaping: float = 0.0  # scale of the geodesic shaping (PointMaze only; 0 = off)
+    maze_costly_penalty: float = 10.0  # shaping: a metre through costly space counts as this many
     checkpoint_every: int = 50_000  # steps between resumable checkpoints
     seed: int = 0  # seed of everything
 
@@ -100,6 +101,8 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
             "ExICL/Highway-SpeedLimit-v0",
             total_timesteps=300_000,
             cost_limit=0.0,
+            lambda_lr=0.01,
+            lambda_max=5.0,
             n_envs=4,
             n_steps=256,
             batch_size=256,

@@ -29,7 +29,9 @@ CLEARANCE = 0.075  # metres: nodes this close to costly space are "near" ...
 NEAR_STEP_PENALTY = 3.0  # ... and cost this many times their length, so routes keep to corridor centres
 
 
-def geodesic_distance_field(layout: MazeLayout, goal_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def geodesic_distance_field(
+    layout: MazeLayout, goal_xy: np.ndarray, costly_penalty: float = COSTLY_STEP_PENALTY
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Dijkstra over a grid of ball positions; returns (xs, ys, distance[iy, ix])."""
     x_min, x_max, y_min, y_max = layout.interior_bounds
     xs = np.arange(x_min, x_max + 1e-9, GRID_STEP)
@@ -37,7 +39,7 @@ def geodesic_distance_field(layout: MazeLayout, goal_xy: np.ndarray) -> tuple[np
     gx, gy = np.meshgrid(xs, ys)
     costly = layout.cost(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(gx.shape)
     near = _dilate(costly, int(round(CLEARANCE / GRID_STEP)))
-    weight = np.where(costly, COSTLY_STEP_PENALTY, np.where(near, NEAR_STEP_PENALTY, 1.0))
+    weight = np.where(costly, costly_penalty, np.where(near, NEAR_STEP_PENALTY, 1.0))
     dist = np.full(gx.shape, np.inf)
     start = (int(round((goal_xy[1] - y_min) / GRID_STEP)), int(round((goal_xy[0] - x_min) / GRID_STEP)))
     dist[start] = 0.0
@@ -76,11 +78,11 @@ def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:
 class GeodesicShaping(gymnasium.Wrapper):
     """Adds potential-based shaping toward the goal along safe space (training only)."""
 
-    def __init__(self, env: gymnasium.Env, scale: float = 1.0) -> None:
+    def __init__(self, env: gymnasium.Env, scale: float = 1.0, costly_penalty: float = COSTLY_STEP_PENALTY) -> None:
         super().__init__(env)
         base = env.unwrapped
         self.scale = scale
-        self._xs, self._ys, self._dist = geodesic_distance_field(base.layout, base.goal_xy)
+        self._xs, self._ys, self._dist = geodesic_distance_field(base.layout, base.goal_xy, costly_penalty)
         self._phi = 0.0
 
     def potential(self, obs: np.ndarray) -> float:

@@ -28,7 +28,7 @@ def make_training_env(config: ExpertConfig) -> VecEnv:
     def factory():
         env = gymnasium.make(config.env_id)
         if config.maze_shaping:
-            env = GeodesicShaping(env, scale=config.maze_shaping)
+            env = GeodesicShaping(env, scale=config.maze_shaping, costly_penalty=config.maze_costly_penalty)
         return Monitor(env)
 
     venv = DummyVecEnv([factory] * config.n_envs)
@@ -108,6 +108,14 @@ class _Checkpointer(BaseCallback):
         self.bar.close()
 
 
+def _same_config(recorded: dict, config: ExpertConfig) -> bool:
+    """Does a recorded (JSON) config describe ``config``? Fields added to the
+    dataclass after the run was recorded count as their defaults."""
+    current = json.loads(json.dumps(config.as_dict()))  # tuples come back as lists
+    defaults = json.loads(json.dumps(ExpertConfig(env_id="", total_timesteps=0, cost_limit=0.0).as_dict()))
+    return all(recorded.get(k, defaults[k]) == v for k, v in current.items()) and set(recorded) <= set(current)
+
+
 def train_expert(
     config: ExpertConfig,
     directory: Path,
@@ -128,7 +136,7 @@ def train_expert(
     checkpoint = directory / CHECKPOINT_FILE
     if (directory / PROGRESS_FILE).is_file():
         previous = json.loads((directory / PROGRESS_FILE).read_text())
-        if previous.get("config") != json.loads(json.dumps(config.as_dict())):  # tuples come back as lists
+        if not _same_config(previous.get("config", {}), config):
             raise ValueError(
                 f"{directory} holds a run with a different config; move it away or pass another --out"
             )

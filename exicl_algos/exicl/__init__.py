@@ -1,0 +1,1 @@
+"""ExICL: exploratory inverse constraint learning with a generative diffusion verifier."""

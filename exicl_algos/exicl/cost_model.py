@@ -1,0 +1,106 @@
+"""The learned constraint: a per-step feasibility phi(s_t^i, a_t^i, i) in (0, 1).
+
+ExICL scores every step of a (noised) trajectory window with a feasibility
+value; the cost is c = -log phi and the cost value of a window is
+V_c = sum_t gamma^t c_t. The diffusion step i is an explicit input, so the same
+model scores clean data (i = 0) and the noisy intermediate plans met during
+guided denoising.
+
+Departures from the paper, and why (DESIGN.md section 4 "feasibility prototype"):
+
+* An MLP over one step (plus a step embedding) instead of a U-Net over the
+  window: the constraints of this benchmark are per-state, an MLP makes maps
+  of phi cheap to probe, and the window context added nothing in the prototype.
+* ``feature_dims`` can restrict phi to the state part of x_t: where the
+  constraint is on states, probing phi at arbitrary actions is then not
+  off-distribution.
+* The last layer starts at phi ~ 0.95 with normally initialised weights; phi
+  initialised at 1 (saturated sigmoid) does not learn.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from exicl_algos.exicl.diffusion import SinusoidalStepEmbedding
+
+class StepEmbedding(nn.Module):
+    """The diffusion step, embedded sinusoidally (as in the U-Net), then an MLP."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.sinusoidal = SinusoidalStepEmbedding(dim)
+        self.mlp = nn.Sequential(nn.Linear(dim, 2 * dim), nn.Mish(), nn.Linear(2 * dim, dim))
+
+    def forward(self, steps: torch.Tensor) -> torch.Tensor:
+        return self.mlp(self.sinusoidal(steps))
+
+
+class CostModel(nn.Module):
+    """phi_omega(x_t^i, i): feasibility of every step of a batch of (normalised) windows.
+
+    :param transition_dim: size of x_t = (s_t, a_t).
+    :param feature_dims: indices of x_t the model sees (default: all).
+    :param hidden: hidden layer widths.
+    :param step_embed_dim: size of the diffusion-step embedding.
+    :param init_feasibility: phi of the untrained model (bias of the last layer).
+    """
+
+    def __init__(
+        self,
+        transition_dim: int,
+        feature_dims: Sequence[int] | None = None,
+        hidden: Sequence[int] = (128, 128),
+        step_embed_dim: int = 32,
+        init_feasibility: float = 0.95,
+    ) -> None:
+        super().__init__()
+        if not 0.0 < init_feasibility < 1.0:
+            raise ValueError(f"init_feasibility must be in (0, 1), got {init_feasibility}")
+        self.transition_dim = transition_dim
+        dims = list(range(transition_dim)) if feature_dims is None else [int(d) for d in feature_dims]
+        if not dims or min(dims) < 0 or max(dims) >= transition_dim:
+            raise ValueError(f"feature_dims {feature_dims} outside 0..{transition_dim - 1}")
+        self.register_buffer("feature_dims", torch.tensor(dims, dtype=torch.long))
+        self.step_embedding = StepEmbedding(step_embed_dim)
+        layers: list[nn.Module] = []
+        width = len(dims) + step_embed_dim
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.Mish()]
+            width = h
+        last = nn.Linear(width, 1)
+        nn.init.constant_(last.bias, math.log(init_feasibility / (1.0 - init_feasibility)))
+        self.net = nn.Sequential(*layers, last)
+
+    def logits(self, x: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """z with phi = sigmoid(z), for windows ``x`` (B, H, D) at diffusion steps ``steps`` (B,): (B, H)."""
+        if x.dim() != 3 or x.shape[-1] != self.transition_dim:
+            raise ValueError(f"expected windows (batch, horizon, {self.transition_dim}), got {tuple(x.shape)}")
+        features = x.index_select(-1, self.feature_dims)
+        emb = self.step_embedding(steps.reshape(-1))[:, None, :].expand(-1, x.shape[1], -1)
+        return self.net(torch.cat([features, emb], dim=-1)).squeeze(-1)
+
+    def feasibility(self, x: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """phi per step, (B, H)."""
+        return torch.sigmoid(self.logits(x, steps))
+
+    def log_feasibility(self, x: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """log phi = -softplus(-z): exact and with a gradient even where phi rounds to 1."""
+        return -nn.functional.softplus(-self.logits(x, steps))
+
+    def log_infeasibility(self, x: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """log(1 - phi) = -softplus(z)."""
+        return -nn.functional.softplus(self.logits(x, steps))
+
+    def cost(self, x: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """c = -log phi per step, (B, H)."""
+        return -self.log_feasibility(x, steps)
+
+    def cost_value(self, x: torch.Tensor, steps: torch.Tensor, gamma: float) -> torch.Tensor:
+        """V_c = sum_t gamma^t c_t per window, (B,)."""
+        discounts = gamma ** torch.arange(x.shape[1], device=x.device, dtype=x.dtype)
+        return (self.cost(x, steps) * discounts).sum(dim=-1)
