@@ -536,6 +536,7 @@ class GaussianDiffusion(nn.Module):
         stop_guidance_below: int = 2,
         generator: torch.Generator | None = None,
         respaced_steps: int | None = None,
+        guide_clip: float | None = None,
     ) -> torch.Tensor:
         """Draw one plan per row of ``condition_state`` ``(batch, observation_dim)`` (normalised space).
 
@@ -552,6 +553,9 @@ class GaussianDiffusion(nn.Module):
         under an outer ``torch.no_grad()``. With ``respaced_steps`` (2..n_steps), samples
         with that many evenly spaced steps; ``i`` (for the network, the guide and
         ``stop_guidance_below``) is then the original step index.
+
+        ``guide_clip`` caps the norm of each sample's guide gradient, so one plan with
+        a huge cost gradient cannot be thrown off the data manifold.
 
         Returns ``(batch, horizon, transition_dim)`` with ``x[:, 0, :observation_dim]``
         equal to ``condition_state`` exactly.
@@ -575,6 +579,9 @@ class GaussianDiffusion(nn.Module):
             if guide is not None and int(model_steps[k]) >= stop_guidance_below:
                 for _ in range(guide_steps):
                     gradient = _guide_gradient(guide, mean, step)
+                    if guide_clip is not None:
+                        norms = gradient.flatten(1).norm(dim=1).clamp(min=1e-12)[:, None, None]
+                        gradient = gradient * (guide_clip / norms).clamp(max=1.0)
                     mean = self.apply_condition(mean + guide_scale * variance * gradient, condition_state)
             if k > 0:
                 noise = torch.randn(shape, generator=generator, device=x.device, dtype=x.dtype)
@@ -592,6 +599,8 @@ def _guide_gradient(guide: Guide, x: torch.Tensor, step: torch.Tensor) -> torch.
         value = guide(x_leaf, step)
         if value.shape != (x.shape[0],):
             raise ValueError(f"guide must return one value per sample ({x.shape[0]},), got {tuple(value.shape)}")
+        if not value.requires_grad:  # a guide that ignores x (e.g. a zero cost) has no gradient
+            return torch.zeros_like(x)
         (gradient,) = torch.autograd.grad(value.sum(), x_leaf)
     return gradient.detach()
 

@@ -1,0 +1,166 @@
+"""Generative diffusion verifier (GDV): is a candidate constraint feasible?
+
+A candidate cost is *feasible* when planning under it reproduces the experts.
+From expert start states, the trained diffusion model samples plans guided by
+``grad [w_r V_r - lambda V_c]`` (no parameter is updated); the plans are then
+compared with the expert windows:
+
+* ``divergence`` of a plan: mean L2 distance per step, over the state
+  dimensions (normalised), to the nearest expert window;
+* ``match_rate``: share of plans whose divergence is within ``match_tolerance``;
+* ``expert_cost``: mean V_c of the clean expert windows under the candidate.
+
+The candidate is accepted when ``match_rate >= required_match_rate`` and
+``expert_cost <= expert_cost_limit`` (the experts stay feasible). The numbers
+come back with the verdict, not just the verdict.
+
+Departures from the paper (DESIGN.md section 4): V_r and V_c enter the guide
+divided by fixed scales so that lambda * V_c cannot dwarf V_r, and each plan's
+guide gradient is norm-clipped; the paper's absolute guide scales do not transfer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Callable, Protocol
+
+import torch
+
+from exicl_algos.exicl.diffusion import GaussianDiffusion
+
+
+class CostValue(Protocol):
+    """Anything with ``cost_value(x, steps, gamma) -> (B,)`` (a CostModel, or a known cost)."""
+
+    def cost_value(self, x: torch.Tensor, steps: torch.Tensor, gamma: float) -> torch.Tensor: ...
+
+
+RewardValue = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (x, steps) -> (B,)
+
+
+@dataclass(frozen=True)
+class VerifierConfig:
+    """How plans are generated and judged."""
+
+    n_plans: int = 256  # plans per verification (acceptance on 64 plans swings +-20 points)
+    guide_scale: float = 0.1  # step size of the guide (times the posterior variance)
+    guide_steps: int = 2  # gradient steps per denoising step
+    stop_guidance_below: int = 2  # no guidance on the last (least noisy) steps
+    guide_clip: float | None = 10.0  # per-plan cap on the guide gradient norm
+    respaced_steps: int | None = None  # sample with fewer denoising steps (None: all)
+    gamma: float = 0.99  # discount of V_c
+    reward_scale: float = 1.0  # V_r is divided by this in the guide
+    cost_scale: float = 1.0  # V_c is divided by this in the guide
+    match_tolerance: float = 0.5  # normalised per-step distance within which a plan matches the experts
+    required_match_rate: float = 0.8  # share of matching plans needed to accept
+    expert_cost_limit: float = 1.0  # epsilon: mean V_c allowed on clean expert windows
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Outcome of one verification."""
+
+    accepted: bool
+    match_rate: float  # share of plans within match_tolerance of an expert window
+    divergence: float  # mean over plans of the divergence to the nearest expert window
+    plan_cost: float  # mean V_c of the final plans under the candidate
+    expert_cost: float  # mean V_c of the clean expert windows under the candidate
+    plan_value: float  # mean V_r of the final plans (0 without a reward model)
+    lagrange_multiplier: float  # lambda the plans were guided with
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def constrained_guide(
+    cost: CostValue | None,
+    lagrange_multiplier: float,
+    config: VerifierConfig,
+    reward: RewardValue | None = None,
+) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None:
+    """The per-plan value that guidance ascends: V_r / reward_scale - lambda V_c / cost_scale."""
+    if cost is None and reward is None:
+        return None
+
+    def guide(x: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        value = x.new_zeros(x.shape[0])
+        if reward is not None:
+            value = value + reward(x, steps) / config.reward_scale
+        if cost is not None and lagrange_multiplier > 0:
+            value = value - lagrange_multiplier * cost.cost_value(x, steps, config.gamma) / config.cost_scale
+        return value
+
+    return guide
+
+
+def divergence_to_experts(plans: torch.Tensor, expert_windows: torch.Tensor, observation_dim: int) -> torch.Tensor:
+    """Per plan: mean per-step L2 distance (state dims) to the nearest expert window, (B,)."""
+    p = plans[..., :observation_dim].flatten(1)
+    e = expert_windows[..., :observation_dim].flatten(1)
+    horizon = plans.shape[1]
+    # ||p - e|| over the whole window, divided by sqrt(H): the RMS per-step distance.
+    return torch.cdist(p, e).min(dim=1).values / horizon**0.5
+
+
+def generate_plans(
+    diffusion: GaussianDiffusion,
+    start_states: torch.Tensor,
+    cost: CostValue | None,
+    lagrange_multiplier: float,
+    config: VerifierConfig,
+    reward: RewardValue | None = None,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Guided plans from normalised ``start_states`` (B, obs_dim); no parameter changes."""
+    with torch.no_grad():
+        return diffusion.sample(
+            start_states,
+            guide=constrained_guide(cost, lagrange_multiplier, config, reward),
+            guide_scale=config.guide_scale,
+            guide_steps=config.guide_steps,
+            stop_guidance_below=config.stop_guidance_below,
+            generator=generator,
+            respaced_steps=config.respaced_steps,
+            guide_clip=config.guide_clip,
+        )
+
+
+def verify(
+    diffusion: GaussianDiffusion,
+    expert_windows: torch.Tensor,
+    cost: CostValue | None,
+    lagrange_multiplier: float,
+    config: VerifierConfig,
+    reward: RewardValue | None = None,
+    generator: torch.Generator | None = None,
+) -> tuple[Verdict, torch.Tensor]:
+    """Plan from the start states of (a sample of) ``expert_windows`` and judge the candidate.
+
+    Returns the verdict and the plans (normalised), which the constraint update reuses.
+    """
+    obs_dim = diffusion.observation_dim
+    pick = torch.randint(0, expert_windows.shape[0], (config.n_plans,), generator=generator)
+    plans = generate_plans(
+        diffusion, expert_windows[pick, 0, :obs_dim], cost, lagrange_multiplier, config, reward, generator
+    )
+    divergence = divergence_to_experts(plans, expert_windows, obs_dim)
+    clean = torch.zeros(plans.shape[0], dtype=torch.long)
+    with torch.no_grad():
+        if cost is not None:
+            plan_cost = float(cost.cost_value(plans, clean, config.gamma).mean())
+            expert_steps = torch.zeros(expert_windows.shape[0], dtype=torch.long)
+            expert_cost = float(cost.cost_value(expert_windows, expert_steps, config.gamma).mean())
+        else:
+            plan_cost = expert_cost = 0.0
+        plan_value = float(reward(plans, clean).mean()) if reward is not None else 0.0
+    match_rate = float((divergence <= config.match_tolerance).float().mean())
+    verdict = Verdict(
+        accepted=match_rate >= config.required_match_rate and expert_cost <= config.expert_cost_limit,
+        match_rate=match_rate,
+        divergence=float(divergence.mean()),
+        plan_cost=plan_cost,
+        expert_cost=expert_cost,
+        plan_value=plan_value,
+        lagrange_multiplier=float(lagrange_multiplier),
+    )
+    return verdict, plans

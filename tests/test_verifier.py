@@ -1,0 +1,112 @@
+"""Guided verification on a 2-D point toy: experts bow round a forbidden disc, violators cross it."""
+
+import numpy as np
+import pytest
+import torch
+
+from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer, TemporalUnet
+from exicl_algos.exicl.verifier import VerifierConfig, divergence_to_experts, verify
+
+H, RADIUS = 8, 0.35
+
+
+def trajectories(n, around, rng):
+    """(n, H, 4) windows of (x, y, dx, dy) from (-1, 0) to (1, 0)."""
+    t = np.linspace(0, 1, H + 1)
+    out = []
+    for _ in range(n):
+        y = (0.7 * np.sin(np.pi * t) if around else 0.0 * t) + rng.normal(0, 0.02, H + 1)
+        y[0] = rng.normal(0, 0.02)
+        s = np.stack([-1 + 2 * t, y], 1)
+        out.append(np.concatenate([s[:-1], np.diff(s, axis=0)], 1))
+    return np.array(out, dtype=np.float32)
+
+
+class DiscCost(torch.nn.Module):
+    """The true constraint, smoothed: V_c = sum_t sigmoid((R - |p_t|) / 0.05), on normalised windows."""
+
+    def __init__(self, normalizer):
+        super().__init__()
+        self.mean = torch.tensor(normalizer.mean[:2], dtype=torch.float32)
+        self.std = torch.tensor(normalizer.std[:2], dtype=torch.float32)
+
+    def cost_value(self, x, steps, gamma):
+        position = x[..., :2] * self.std + self.mean
+        return torch.sigmoid((RADIUS - position.norm(dim=-1)) / 0.05).sum(-1)
+
+
+class NoCost:
+    def cost_value(self, x, steps, gamma):
+        return x.new_zeros(x.shape[0])
+
+
+@pytest.fixture(scope="module")
+def toy():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    experts, violators = trajectories(200, True, rng), trajectories(200, False, rng)
+    data = np.concatenate([experts, violators])
+    normalizer = Normalizer().fit(data.reshape(-1, 4))
+    windows = torch.tensor(normalizer.normalize(data))
+    diffusion = GaussianDiffusion(TemporalUnet(4, H, width=16, multipliers=(1, 2)), H, 4, 2, n_steps=10)
+    optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-3)
+    for _ in range(500):
+        batch = windows[torch.randint(0, len(windows), (64,))]
+        loss = diffusion.loss(batch, batch[:, 0, :2])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return diffusion, normalizer, torch.tensor(normalizer.normalize(experts))
+
+
+def entering_share(plans, normalizer):
+    positions = normalizer.unnormalize(plans.numpy())[..., :2]
+    return float((np.linalg.norm(positions, axis=-1) < RADIUS).any(axis=1).mean())
+
+
+CONFIG = VerifierConfig(n_plans=200, guide_scale=1.0, match_tolerance=0.3, required_match_rate=0.8, expert_cost_limit=1.0)
+
+
+def test_guidance_with_the_true_cost_keeps_plans_out_of_the_forbidden_region(toy):
+    diffusion, normalizer, experts = toy
+    before = {k: v.clone() for k, v in diffusion.state_dict().items()}
+    _, guided = verify(diffusion, experts, DiscCost(normalizer), 1.0, CONFIG, generator=torch.Generator().manual_seed(1))
+    _, unguided = verify(diffusion, experts, NoCost(), 1.0, CONFIG, generator=torch.Generator().manual_seed(1))
+    assert entering_share(unguided, normalizer) > 0.15  # the model learned both modes
+    assert entering_share(guided, normalizer) < 0.25 * entering_share(unguided, normalizer)
+    for key, value in diffusion.state_dict().items():  # verification updates no parameter
+        assert torch.equal(value, before[key])
+
+
+def test_verifier_accepts_the_true_constraint_and_rejects_no_constraint(toy):
+    diffusion, normalizer, experts = toy
+    accepted, _ = verify(diffusion, experts, DiscCost(normalizer), 1.0, CONFIG, generator=torch.Generator().manual_seed(2))
+    rejected, _ = verify(diffusion, experts, NoCost(), 1.0, CONFIG, generator=torch.Generator().manual_seed(2))
+    assert accepted.accepted and not rejected.accepted
+    assert accepted.match_rate > rejected.match_rate
+    assert accepted.expert_cost < 1.0 and accepted.plan_cost < 1.0
+    assert set(accepted.as_dict()) >= {"match_rate", "divergence", "plan_cost", "expert_cost", "plan_value"}
+
+
+def test_an_over_tight_constraint_is_rejected_by_the_expert_cost(toy):
+    diffusion, normalizer, experts = toy
+
+    class Everywhere:
+        def cost_value(self, x, steps, gamma):
+            return x.new_full((x.shape[0],), 5.0) + 0.0 * x.sum(dim=(1, 2))
+
+    verdict, _ = verify(diffusion, experts, Everywhere(), 1.0, CONFIG, generator=torch.Generator().manual_seed(3))
+    assert not verdict.accepted and verdict.expert_cost == pytest.approx(5.0)
+
+
+def test_same_seed_same_verdict(toy):
+    diffusion, normalizer, experts = toy
+    a, pa = verify(diffusion, experts, DiscCost(normalizer), 1.0, CONFIG, generator=torch.Generator().manual_seed(4))
+    b, pb = verify(diffusion, experts, DiscCost(normalizer), 1.0, CONFIG, generator=torch.Generator().manual_seed(4))
+    assert a == b and torch.equal(pa, pb)
+
+
+def test_divergence_is_zero_for_an_expert_window():
+    experts = torch.randn(5, H, 4)
+    d = divergence_to_experts(experts[:2].clone(), experts, observation_dim=2)
+    assert torch.allclose(d, torch.zeros(2))
