@@ -110,3 +110,44 @@ def test_divergence_is_zero_for_an_expert_window():
     experts = torch.randn(5, H, 4)
     d = divergence_to_experts(experts[:2].clone(), experts, observation_dim=2)
     assert torch.allclose(d, torch.zeros(2))
+
+
+def test_exploration_finds_feasible_constraints_that_round_trip(toy, tmp_path):
+    from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
+    from exicl_algos.exicl.cost_model import CostModel
+    from exicl_algos.exicl.exploration import ExplorationConfig, explore
+    from exicl_algos.exicl.feasible_set import FeasibleSet
+    from exicl_algos.metrics import roc_auc
+
+    diffusion, normalizer, experts = toy
+    config = ExplorationConfig(
+        deltas=(0.0, 0.2),
+        rounds=1,
+        max_iterations=30,
+        lambda_init=1.0,
+        lambda_lr=0.5,
+        update=ConstraintUpdateConfig(update_steps=10, batch_size=64, expert_step_cost=0.1),
+        verifier=CONFIG,
+        support_tolerance=0.3,
+    )
+    kwargs = dict(transition_dim=4, feature_dims=(0, 1), hidden=(64, 64))
+    found = explore(diffusion, experts, CostModel(**kwargs), config, generator=torch.Generator().manual_seed(0), progress=False)
+    assert len(found) == 2 and found.feasible() == [0, 1]
+    rng = np.random.default_rng(5)
+    points = np.concatenate([trajectories(100, True, rng), trajectories(100, False, rng)]).reshape(-1, 4)
+    labels = np.linalg.norm(points[:, :2], axis=1) < RADIUS
+    x = torch.tensor(normalizer.normalize(points), dtype=torch.float32)[:, None, :]
+    steps = torch.zeros(len(x), dtype=torch.long)
+    member, model = found.select("largest_delta")
+    assert member.delta == 0.2
+    with torch.no_grad():
+        assert roc_auc(model.cost(x, steps).squeeze(-1).numpy(), labels) >= 0.75
+    found.save(tmp_path, kwargs)
+    loaded = FeasibleSet.load(tmp_path)
+    assert [m.verdict for m in loaded.members] == [m.verdict for m in found.members]
+    with torch.no_grad():
+        for a, b in zip(found.models, loaded.models):
+            assert torch.equal(a.cost(x, steps), b.cost(x, steps))
+    assert loaded.select("sparsest")[0].sparsity == min(m.sparsity for m in loaded.members)
+    with pytest.raises(ValueError, match="unknown selection"):
+        loaded.select("best")

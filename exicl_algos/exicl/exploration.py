@@ -1,0 +1,134 @@
+"""Exploratory constraint learning (paper Algorithm 1) on top of the verifier.
+
+    for delta in deltas (increasing):
+        Z_delta = {}
+        for round m = 1..M:
+            phi_m <- copy of phi_delta
+            repeat until the verifier accepts phi_m (or max_iterations):
+                plans <- guided generation under c = -log phi_m, lambda      (verify)
+                lambda <- max(0, lambda + lr * (V_c(plans) - epsilon))
+                phi_m <- constraint update on experts and the plans, with psi(delta, Z_delta)
+            Z_delta <- Z_delta + {phi_m}
+        Z <- Z + Z_delta;  phi_delta <- phi_M
+
+Departures (DESIGN.md section 4): acceptance needs ``consecutive_passes``
+verdicts in a row (a single verdict on a few hundred plans is noisy); the plan
+buffer D_P keeps the most recent ``plan_buffer`` plans rather than all of
+them; a round that never passes within ``max_iterations`` is recorded in the
+set as *not accepted* (its numbers are still useful) and does not enter Z.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import torch
+from tqdm import tqdm
+
+from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig, support_weights, update_constraint
+from exicl_algos.exicl.cost_model import CostModel
+from exicl_algos.exicl.diffusion import GaussianDiffusion
+from exicl_algos.exicl.feasible_set import FeasibleSet, Member
+from exicl_algos.exicl.verifier import RewardValue, VerifierConfig, verify
+
+
+@dataclass(frozen=True)
+class ExplorationConfig:
+    """The outer loop of ExICL."""
+
+    deltas: tuple[float, ...] = (0.0, 0.05, 0.2)  # increasing exploration coefficients
+    rounds: int = 1  # M: constraints sought per delta
+    max_iterations: int = 40  # generate -> lambda -> phi loops per round before giving up
+    consecutive_passes: int = 2  # accepted verdicts in a row needed to accept
+    lambda_init: float = 1.0  # initial Lagrange multiplier
+    lambda_lr: float = 0.1  # its dual ascent step
+    plan_cost_limit: float = 0.1  # epsilon in lambda's update (mean V_c of plans allowed)
+    plan_buffer: int = 2048  # most recent plans kept for the constraint update
+    support_tolerance: float = 0.3  # plan steps within this (normalised) distance of expert data are "supported"
+    learning_rate: float = 1e-2  # Adam step size of the cost model
+    update: ConstraintUpdateConfig = field(default_factory=ConstraintUpdateConfig)
+    verifier: VerifierConfig = field(default_factory=VerifierConfig)
+
+
+def explore(
+    diffusion: GaussianDiffusion,
+    expert_windows: torch.Tensor,
+    initial_cost: CostModel,
+    config: ExplorationConfig,
+    reward: RewardValue | None = None,
+    probe_windows: torch.Tensor | None = None,
+    generator: torch.Generator | None = None,
+    progress: bool = True,
+    on_member: Callable[[Member, CostModel], None] | None = None,
+) -> FeasibleSet:
+    """Run Algorithm 1 and return the feasible set.
+
+    ``expert_windows``: normalised (N, H, D). ``initial_cost`` is phi^delta for the
+    first delta (copied, never modified). ``probe_windows`` (default: the experts)
+    are where each member's sparsity is measured. ``on_member`` is called after each
+    round (checkpointing, AUC).
+    """
+    if list(config.deltas) != sorted(config.deltas):
+        raise ValueError(f"deltas must increase, got {config.deltas}")
+    probe = expert_windows if probe_windows is None else probe_windows
+    expert_steps = expert_windows[..., :].reshape(-1, expert_windows.shape[-1])
+    alphas_cumprod = diffusion.alphas_cumprod
+    found = FeasibleSet()
+    phi_delta = copy.deepcopy(initial_cost)
+    lam = config.lambda_init
+    total_rounds = len(config.deltas) * config.rounds
+    bar = tqdm(total=total_rounds, desc="ExICL exploration", unit="round", disable=not progress)
+    for delta in config.deltas:
+        z_delta: list[CostModel] = []
+        update_config = replace(config.update, delta=delta)
+        for m in range(config.rounds):
+            started = time.time()
+            phi = copy.deepcopy(phi_delta)
+            optimizer = torch.optim.Adam(phi.parameters(), lr=config.learning_rate)
+            plans_seen: list[torch.Tensor] = []
+            passes, verdict, iterations = 0, None, 0
+            for iterations in range(1, config.max_iterations + 1):
+                verdict, plans = verify(diffusion, expert_windows, phi, lam, config.verifier, reward, generator)
+                passes = passes + 1 if verdict.accepted else 0
+                bar.set_postfix(delta=delta, it=iterations, match=f"{verdict.match_rate:.2f}", lam=f"{lam:.2f}")
+                if passes >= config.consecutive_passes:
+                    break
+                plans_seen.append(plans)
+                buffer = torch.cat(plans_seen)[-config.plan_buffer :]
+                plans_seen = [buffer]
+                lam = max(0.0, lam + config.lambda_lr * (verdict.plan_cost - config.plan_cost_limit))
+                weights = support_weights(
+                    buffer.reshape(-1, buffer.shape[-1]), expert_steps, config.support_tolerance
+                ).reshape(buffer.shape[:2])
+                update_constraint(
+                    phi, optimizer, expert_windows, buffer, weights, alphas_cumprod, update_config, z_delta, generator
+                )
+            accepted = passes >= config.consecutive_passes
+            with torch.no_grad():
+                steps = torch.zeros(probe.shape[0], dtype=torch.long)
+                sparsity = float((1.0 - phi.feasibility(probe, steps)).mean())
+            member = Member(
+                index=len(found),
+                delta=float(delta),
+                round=m,
+                accepted=accepted,
+                iterations=iterations,
+                lagrange_multiplier=float(lam),
+                verdict=verdict.as_dict(),
+                sparsity=sparsity,
+                extra={"wall_clock_s": round(time.time() - started, 2)},
+            )
+            phi.eval()
+            found.add(member, phi)
+            if accepted:
+                z_delta.append(phi)
+            if on_member is not None:
+                on_member(member, phi)
+            bar.update(1)
+        if z_delta:
+            phi_delta = z_delta[-1]
+    bar.close()
+    return found

@@ -1,0 +1,105 @@
+"""The output of ExICL: a set of feasible constraints, saved as checkpoints plus a JSON index."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+from exicl_algos.exicl.cost_model import CostModel
+
+INDEX_FILE = "index.json"
+
+
+@dataclass
+class Member:
+    """One constraint found by the exploration."""
+
+    index: int  # position in the set
+    delta: float  # exploration coefficient it was found with
+    round: int  # exploration round m within that delta
+    accepted: bool  # did the verifier accept it (members that never passed are kept for the record)
+    iterations: int  # generate -> lambda -> phi loops it took
+    lagrange_multiplier: float  # lambda at acceptance
+    verdict: dict  # the last verification's numbers
+    sparsity: float | None = None  # mean (1 - phi) on the probe windows: lower is sparser
+    auc: float | None = None  # against the env's ground truth, when known
+    extra: dict = field(default_factory=dict)  # anything else worth keeping (pairs used, wall-clock)
+
+
+class FeasibleSet:
+    """Members with their cost models; ``save`` / ``load`` round-trip exactly."""
+
+    def __init__(self, members: list[Member] | None = None, models: list[CostModel] | None = None) -> None:
+        self.members = list(members or [])
+        self.models = list(models or [])
+        if len(self.members) != len(self.models):
+            raise ValueError("one cost model per member")
+
+    def add(self, member: Member, model: CostModel) -> None:
+        self.members.append(member)
+        self.models.append(model)
+
+    def __len__(self) -> int:
+        return len(self.members)
+
+    def feasible(self) -> list[int]:
+        """Indices of the accepted members."""
+        return [m.index for m in self.members if m.accepted]
+
+    def select(self, by: str | int = "largest_delta") -> tuple[Member, CostModel]:
+        """Pick one accepted constraint.
+
+        ``by``: an index; ``"largest_delta"`` (the paper's choice for evaluation:
+        the last one found under the largest delta); ``"sparsest"`` (lowest mean
+        1 - phi); ``"most_conservative"`` (highest mean 1 - phi).
+        """
+        if isinstance(by, int):
+            return self.members[by], self.models[by]
+        candidates = [i for i in self.feasible()]
+        if not candidates:
+            raise ValueError("the set has no accepted constraint")
+        if by == "largest_delta":
+            best = max(candidates, key=lambda i: (self.members[i].delta, self.members[i].round))
+        elif by in ("sparsest", "most_conservative"):
+            if any(self.members[i].sparsity is None for i in candidates):
+                raise ValueError(f"select(by={by!r}) needs every member's sparsity")
+            sign = 1 if by == "sparsest" else -1
+            best = min(candidates, key=lambda i: sign * self.members[i].sparsity)
+        else:
+            raise ValueError(f"unknown selection {by!r}: an index, 'largest_delta', 'sparsest' or 'most_conservative'")
+        return self.members[best], self.models[best]
+
+    def save(self, directory: Path, model_kwargs: dict) -> None:
+        """Write ``member_<k>.pt`` files and ``index.json`` (atomically) into ``directory``."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        for member, model in zip(self.members, self.models):
+            tmp = directory / f".member_{member.index}.pt.tmp"
+            torch.save(model.state_dict(), tmp)
+            os.replace(tmp, directory / f"member_{member.index}.pt")
+        payload = {"model_kwargs": model_kwargs, "members": [asdict(m) for m in self.members]}
+        tmp = directory / f".{INDEX_FILE}.tmp"
+        tmp.write_text(json.dumps(payload, indent=2) + "\n")
+        os.replace(tmp, directory / INDEX_FILE)
+
+    @classmethod
+    def load(cls, directory: Path, model_factory: Callable[..., CostModel] = CostModel) -> FeasibleSet:
+        directory = Path(directory)
+        index_path = directory / INDEX_FILE
+        if not index_path.is_file():
+            raise FileNotFoundError(f"no feasible set at {directory} (missing {INDEX_FILE})")
+        payload = json.loads(index_path.read_text())
+        members, models = [], []
+        for raw in payload["members"]:
+            member = Member(**raw)
+            model = model_factory(**payload["model_kwargs"])
+            model.load_state_dict(torch.load(directory / f"member_{member.index}.pt", weights_only=True))
+            model.eval()
+            members.append(member)
+            models.append(model)
+        return cls(members, models)
