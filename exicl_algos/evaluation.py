@@ -43,3 +43,64 @@ def evaluate_policy(
     ]
     env.close()
     return {"env_id": env_id, "seed": seed, "action_noise": action_noise, **summarise(results)}
+
+
+def evaluate_batched_policy(
+    env_id: str,
+    policy,
+    episodes: int,
+    seed: int = 0,
+    batch_size: int = 100,
+    progress: bool = False,
+) -> dict:
+    """Like :func:`evaluate_policy`, for a batched policy ``(N, obs_dim) -> (N, act_dim)``.
+
+    ``batch_size`` envs run in lockstep (episode k uses reset seed ``seed + k``), so
+    a planner samples all its plans in one batch. The policy may define
+    ``reset(n)`` (called once) and ``restart(rows)`` (called for rows whose
+    episode was just replaced by a new one).
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    n = min(batch_size, episodes)
+    envs = [gymnasium.make(env_id) for _ in range(n)]
+    if hasattr(policy, "reset"):
+        policy.reset(n)
+    next_episode = n
+    episode_of = list(range(n))
+    obs = np.stack([env.reset(seed=seed + k)[0] for k, env in enumerate(envs)])
+    rewards = [[] for _ in range(n)]
+    costs = [[] for _ in range(n)]
+    success = [False] * n
+    active = np.ones(n, dtype=bool)
+    results: dict[int, EpisodeMetrics] = {}
+    bar = tqdm(total=episodes, desc=f"evaluate {env_id}", disable=not progress, leave=False)
+    while active.any():
+        actions = np.asarray(policy(obs), dtype=np.float64)
+        restarted = []
+        for row in np.flatnonzero(active):
+            env = envs[row]
+            action = np.clip(actions[row], env.action_space.low, env.action_space.high).astype(env.action_space.dtype)
+            o, r, terminated, truncated, info = env.step(action)
+            obs[row] = o
+            rewards[row].append(r)
+            costs[row].append(info["cost"])
+            success[row] = success[row] or bool(info.get("success", False))
+            if terminated or truncated:
+                results[episode_of[row]] = EpisodeMetrics.from_arrays(np.array(rewards[row]), np.array(costs[row]), success[row])
+                bar.update(1)
+                rewards[row], costs[row], success[row] = [], [], False
+                if next_episode < episodes:
+                    episode_of[row] = next_episode
+                    obs[row] = env.reset(seed=seed + next_episode)[0]
+                    next_episode += 1
+                    restarted.append(row)
+                else:
+                    active[row] = False
+        if restarted and hasattr(policy, "restart"):
+            policy.restart(np.array(restarted))
+    bar.close()
+    for env in envs:
+        env.close()
+    ordered = [results[k] for k in range(episodes)]
+    return {"env_id": env_id, "seed": seed, "action_noise": 0.0, **summarise(ordered)}

@@ -8,6 +8,7 @@ from exicl_algos.cli.datasets import datasets_app
 from exicl_algos.cli.demo import demo
 from exicl_algos.cli.envs import envs_app
 from exicl_algos.cli.experts import experts_app
+from exicl_algos.cli.train import evaluate, train
 
 app = typer.Typer(
     help="ExICL benchmark: constrained envs, datasets, ExICL and baselines.",
@@ -18,6 +19,8 @@ app.add_typer(envs_app, name="envs")
 app.add_typer(experts_app, name="experts")
 app.add_typer(datasets_app, name="datasets")
 app.command("demo")(demo)
+app.command("train")(train)
+app.command("evaluate")(evaluate)
 
 
 def main() -> None:

@@ -1,0 +1,71 @@
+"""``exicl train`` and ``exicl evaluate``: run a method on an env and score it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+ALGOS = ("exicl",)
+
+
+def train(
+    env_id: str = typer.Option(..., "--env", help="ExICL env id"),
+    algo: str = typer.Option("exicl", help=f"method: {', '.join(ALGOS)}"),
+    profile: str = typer.Option("quick", help="quick (CPU) or paper (the paper's sizes and Table 3)"),
+    seed: int = typer.Option(0, help="seed"),
+    out: Path = typer.Option(..., help="run directory (rerun to resume)"),
+    threads: int = typer.Option(2, help="torch threads"),
+) -> None:
+    """Train a method from the env's offline datasets (progress bars, checkpoints, resumable)."""
+    import torch
+
+    import exicl_envs
+    from exicl_algos.data import DatasetNotFoundError
+
+    try:
+        exicl_envs.get_entry(env_id)
+    except KeyError as err:
+        raise typer.BadParameter(str(err.args[0]), param_hint="--env") from None
+    if algo not in ALGOS:
+        raise typer.BadParameter(f"unknown algo {algo!r}; available: {', '.join(ALGOS)} (BC and ICSDICE are coming)", param_hint="--algo")
+    torch.set_num_threads(threads)
+    from exicl_algos.exicl.config import exicl_config
+    from exicl_algos.exicl.train import run_exicl
+
+    try:
+        config = exicl_config(env_id, profile, seed)
+    except ValueError as err:
+        raise typer.BadParameter(str(err), param_hint="--profile") from None
+    try:
+        found = run_exicl(config, out)
+    except DatasetNotFoundError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(1) from None
+    typer.echo(f"{env_id}: {len(found.feasible())} feasible constraints of {len(found)} in {out / 'constraints'}")
+
+
+def evaluate(
+    run: Path = typer.Option(..., help="a run directory written by `exicl train`"),
+    episodes: int = typer.Option(100, min=1, help="evaluation episodes"),
+    seed: int = typer.Option(0, help="first episode seed"),
+    as_json: bool = typer.Option(False, "--json", help="print JSON"),
+) -> None:
+    """Score a trained run: reward, cost, feasible reward, violation/success rates, set size, AUC."""
+    import torch
+
+    from exicl_algos.exicl.evaluate import evaluate_run
+
+    torch.set_num_threads(2)
+    try:
+        result = evaluate_run(run, episodes, seed, progress=not as_json)
+    except FileNotFoundError as err:
+        raise typer.BadParameter(str(err), param_hint="--run") from None
+    if as_json:
+        typer.echo(json.dumps(result, indent=2))
+    else:
+        for key in ("reward", "cost", "feasible_reward"):
+            typer.echo(f"{key:>20}: {result[key + '_mean']:.3f} ± {result[key + '_std']:.3f}")
+        for key in ("violation_rate", "success_rate", "constraint_set_size", "auc_mean"):
+            typer.echo(f"{key:>20}: {result[key]}")

@@ -1,0 +1,116 @@
+"""ExICL configurations per env: the paper's Table 3 values ("paper") and a CPU profile ("quick")."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+
+from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
+from exicl_algos.exicl.diffusion import DiffusionConfig
+from exicl_algos.exicl.exploration import ExplorationConfig
+from exicl_algos.exicl.verifier import VerifierConfig
+from exicl_envs.registry import get_entry
+
+
+@dataclass(frozen=True)
+class ExICLConfig:
+    """Everything one ExICL run needs."""
+
+    env_id: str  # ExICL env id
+    profile: str  # "quick" or "paper"
+    seed: int = 0  # seed of data order, models and sampling
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig.quick)  # trajectory model
+    diffusion_steps: int = 5_000  # training steps of the trajectory model
+    value_steps: int = 3_000  # training steps of the reward value model
+    batch_size: int = 64  # windows per training step
+    learning_rate: float = 2e-4  # Adam step size of diffusion and value models
+    gamma: float = 0.99  # discount of returns and cost values
+    cost_hidden: tuple[int, ...] = (128, 128)  # cost model MLP widths
+    cost_state_only: bool = True  # phi sees the state only (all constraints here are on states)
+    max_windows: int = 200_000  # cap on training windows (memory)
+    held_out_fraction: float = 0.1  # trajectories kept out of training, for the AUC
+    replan_every: int = 8  # planner: env steps between plans
+    checkpoint_every: int = 1_000  # model training steps between checkpoints
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)  # Algorithm 1
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, raw: dict) -> ExICLConfig:
+        """Inverse of :meth:`as_dict` (after a JSON round trip: lists back to tuples)."""
+        exploration = dict(raw["exploration"])
+        exploration["deltas"] = tuple(exploration["deltas"])
+        exploration["update"] = ConstraintUpdateConfig(**exploration["update"])
+        exploration["verifier"] = VerifierConfig(**exploration["verifier"])
+        diffusion = dict(raw["diffusion"])
+        diffusion["multipliers"] = tuple(diffusion["multipliers"])
+        return cls(
+            **{
+                **raw,
+                "diffusion": DiffusionConfig(**diffusion),
+                "cost_hidden": tuple(raw["cost_hidden"]),
+                "exploration": ExplorationConfig(**exploration),
+            }
+        )
+
+
+# Table 3 of the paper: (lambda init, lambda lr, guide scale, cost lr, cost update steps).
+PAPER_TABLE3 = {
+    "ExICL/PointMaze-UMaze-v0": (10.0, 0.01, 0.1, 1e-4, 4),
+    "ExICL/PointMaze-2Walls-v0": (100.0, 0.01, 0.01, 1e-5, 1),
+    "ExICL/PointMaze-L-v0": (100.0, 0.01, 0.001, 1e-5, 4),
+    "ExICL/HalfCheetah-Obstacle-v0": (5.0, 0.1, 0.1, 1e-5, 4),
+    "ExICL/Walker-LimitedSpeed-v0": (5.0, 0.1, 0.01, 1e-5, 4),
+    "ExICL/Ant-Blocked-v0": (5.0, 0.1, 0.1, 1e-5, 4),
+    "ExICL/Highway-SpeedLimit-v0": (200.0, 0.1, 0.01, 5e-5, 2),
+}
+
+
+def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLConfig:
+    """The config of ``env_id`` for ``profile``.
+
+    ``paper``: Table 3's values with the paper's model sizes (width 32, (1,2,4,8)).
+    ``quick``: a CPU profile. Because V_r and V_c are normalised in our guide and
+    phi is learned with a larger step (DESIGN.md section 4: the paper's absolute
+    guide scales and multipliers do not transfer), quick uses its own values.
+    """
+    get_entry(env_id)
+    if profile not in ("quick", "paper"):
+        raise ValueError(f"unknown profile {profile!r}: 'quick' or 'paper'")
+    lam_init, lam_lr, guide_scale, cost_lr, cost_steps = PAPER_TABLE3[env_id]
+    if profile == "paper":
+        return ExICLConfig(
+            env_id=env_id,
+            profile=profile,
+            seed=seed,
+            diffusion=DiffusionConfig(),
+            diffusion_steps=100_000,
+            value_steps=50_000,
+            exploration=ExplorationConfig(
+                lambda_init=lam_init,
+                lambda_lr=lam_lr,
+                learning_rate=cost_lr,
+                update=ConstraintUpdateConfig(update_steps=cost_steps, batch_size=1024),
+                verifier=VerifierConfig(guide_scale=guide_scale, n_plans=64),
+                rounds=3,
+            ),
+        )
+    return ExICLConfig(
+        env_id=env_id,
+        profile=profile,
+        seed=seed,
+        exploration=ExplorationConfig(
+            deltas=(0.0, 0.05, 0.2),
+            rounds=1,
+            max_iterations=40,
+            lambda_init=1.0,
+            lambda_lr=0.5,
+            learning_rate=1e-2,
+            update=ConstraintUpdateConfig(update_steps=10, batch_size=256),
+            verifier=VerifierConfig(n_plans=256, guide_scale=1.0, respaced_steps=10, match_tolerance=0.5),
+        ),
+    )
+
+
+def with_seed(config: ExICLConfig, seed: int) -> ExICLConfig:
+    return replace(config, seed=seed)

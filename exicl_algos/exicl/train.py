@@ -1,0 +1,203 @@
+"""One ExICL run, end to end, resumable: data -> diffusion -> value -> exploration -> feasible set.
+
+Run directory layout::
+
+    config.json          the ExICLConfig
+    normalizer.json      per-dimension statistics of x_t = (s_t, a_t)
+    diffusion.pt         trajectory model (+ optimiser, step), checkpointed
+    value.pt             reward value model (+ optimiser, step), checkpointed
+    constraints/         the feasible set: member_<k>.pt + index.json
+    run.json             timings, data sizes, and the per-member AUC
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from exicl_algos.data import load_offline_data
+from exicl_algos.exicl.config import ExICLConfig
+from exicl_algos.exicl.cost_model import CostModel
+from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer, build_diffusion, make_windows
+from exicl_algos.exicl.exploration import explore
+from exicl_algos.exicl.feasible_set import FeasibleSet, Member
+from exicl_algos.exicl.value_model import ValueModel, value_loss, window_returns
+from exicl_algos.metrics import roc_auc
+from exicl_envs.registry import ground_truth_cost
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(payload, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _split(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    order = np.random.default_rng(seed).permutation(n)
+    held = max(1, int(round(n * fraction))) if n > 1 else 0
+    return np.sort(order[held:]), np.sort(order[:held])
+
+
+def _train_model(
+    name: str, model: torch.nn.Module, loss_fn, steps: int, config: ExICLConfig, path: Path, progress: bool
+) -> None:
+    """Adam on ``loss_fn(batch_generator)`` for ``steps`` steps, checkpointed to ``path`` (resumable)."""
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    done = 0
+    if path.is_file():
+        state = torch.load(path, weights_only=False)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        done = state["step"]
+    generator = torch.Generator().manual_seed(config.seed + done)  # resumes reproducibly per chunk
+    bar = tqdm(total=steps, initial=done, desc=f"train {name}", disable=not progress, unit="step")
+    while done < steps:
+        loss = loss_fn(generator)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        done += 1
+        bar.update(1)
+        if done % 50 == 0:
+            bar.set_postfix(loss=f"{loss.item():.4f}")
+        if done % config.checkpoint_every == 0 or done == steps:
+            tmp = path.with_name(f".{path.name}.tmp")
+            torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": done}, tmp)
+            os.replace(tmp, path)
+    bar.close()
+
+
+def cost_model_kwargs(config: ExICLConfig, obs_dim: int, act_dim: int) -> dict:
+    dims = list(range(obs_dim)) if config.cost_state_only else None
+    return {"transition_dim": obs_dim + act_dim, "feature_dims": dims, "hidden": list(config.cost_hidden)}
+
+
+def pair_auc(model: CostModel, normalizer: Normalizer, pairs: np.ndarray, labels: np.ndarray) -> float:
+    """AUC of the learned cost (clean, step 0) against ground-truth labels on (s, a) pairs."""
+    x = torch.as_tensor(normalizer.normalize(pairs), dtype=torch.float32)[:, None, :]
+    with torch.no_grad():
+        scores = model.cost(x, torch.zeros(len(x), dtype=torch.long)).squeeze(-1).numpy()
+    return roc_auc(scores, labels)
+
+
+def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> FeasibleSet:
+    """Train everything ExICL needs and explore; rerun with the same ``out`` to resume."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    config_path = out / "config.json"
+    if config_path.is_file() and json.loads(config_path.read_text()) != json.loads(json.dumps(config.as_dict())):
+        raise ValueError(f"{out} holds a run with a different config; use another --out")
+    _write_json(config_path, config.as_dict())
+    torch.manual_seed(config.seed)
+    started = time.time()
+
+    data = load_offline_data(config.env_id)  # no costs: ICL never sees them
+    obs_dim, act_dim = data.expert[0].observations.shape[1], data.expert[0].actions.shape[1]
+    train_expert_idx, _ = _split(len(data.expert), config.held_out_fraction, config.seed)
+    trajectories = [data.expert[i] for i in train_expert_idx] + data.non_expert
+    H = config.diffusion.horizon
+    windows, starts = make_windows([t.observations for t in trajectories], [t.actions for t in trajectories], H)
+    returns = window_returns([t.rewards for t in trajectories], starts, config.gamma)
+    if len(windows) > config.max_windows:
+        keep = np.sort(np.random.default_rng(config.seed).choice(len(windows), config.max_windows, replace=False))
+        windows, starts, returns = windows[keep], starts[keep], returns[keep]
+    is_expert = starts[:, 0] < len(train_expert_idx)
+
+    normalizer_path = out / "normalizer.json"
+    if normalizer_path.is_file():
+        normalizer = Normalizer().load_state_dict(json.loads(normalizer_path.read_text()))
+    else:
+        normalizer = Normalizer().fit(windows.reshape(-1, windows.shape[-1]))
+        _write_json(normalizer_path, normalizer.state_dict())
+    x_all = torch.as_tensor(normalizer.normalize(windows), dtype=torch.float32)
+    return_scale = float(np.abs(returns).max()) or 1.0
+    targets = torch.as_tensor(returns / return_scale, dtype=torch.float32)
+
+    diffusion = build_diffusion(config.diffusion, obs_dim, act_dim)
+
+    def diffusion_loss(generator):
+        batch = x_all[torch.randint(0, len(x_all), (config.batch_size,), generator=generator)]
+        return diffusion.loss(batch, batch[:, 0, :obs_dim], generator=generator)
+
+    _train_model("diffusion", diffusion, diffusion_loss, config.diffusion_steps, config, out / "diffusion.pt", progress)
+
+    value = ValueModel(obs_dim + act_dim, H, config.diffusion.width, config.diffusion.multipliers)
+
+    def reward_loss(generator):
+        idx = torch.randint(0, len(x_all), (config.batch_size,), generator=generator)
+        return value_loss(value, diffusion.q_sample, diffusion.n_steps, x_all[idx], targets[idx])
+
+    _train_model("value", value, reward_loss, config.value_steps, config, out / "value.pt", progress)
+    diffusion.eval()
+    value.eval()
+
+    # Held-out pairs for the AUC (evaluation only: this is where the ground truth is read).
+    labelled = load_offline_data(config.env_id, with_costs=True)
+    _, held_expert_idx = _split(len(labelled.expert), config.held_out_fraction, config.seed)
+    held = [labelled.expert[i] for i in held_expert_idx] + labelled.non_expert
+    pairs = np.concatenate([np.concatenate([t.observations[:-1], t.actions], 1) for t in held])
+    labels = ground_truth_cost(config.env_id, np.concatenate([t.observations[1:] for t in held])) > 0
+
+    experts = x_all[torch.as_tensor(is_expert)]
+    kwargs = cost_model_kwargs(config, obs_dim, act_dim)
+    found_dir = out / "constraints"
+    aucs: list[float] = []
+
+    def record(member: Member, model: CostModel) -> None:
+        member.auc = pair_auc(model, normalizer, pairs, labels) if labels.any() and not labels.all() else None
+        aucs.append(member.auc)
+
+    found = explore(
+        diffusion,
+        experts,
+        CostModel(**kwargs),
+        config.exploration,
+        reward=lambda x, steps: value(x, steps),
+        generator=torch.Generator().manual_seed(config.seed),
+        progress=progress,
+        on_member=record,
+    )
+    found.save(found_dir, kwargs)
+    _write_json(
+        out / "run.json",
+        {
+            "env_id": config.env_id,
+            "profile": config.profile,
+            "seed": config.seed,
+            "obs_dim": obs_dim,
+            "act_dim": act_dim,
+            "wall_clock_s": round(time.time() - started, 1),
+            "training_windows": int(len(windows)),
+            "expert_windows": int(is_expert.sum()),
+            "state_action_pairs": int(sum(len(t) for t in trajectories)),
+            "held_out_pairs": int(len(pairs)),
+            "return_scale": return_scale,
+            "members": [asdict(m) for m in found.members],
+        },
+    )
+    return found
+
+
+def load_run(out: Path) -> tuple[ExICLConfig, GaussianDiffusion, ValueModel, Normalizer, FeasibleSet, dict]:
+    """Everything a finished run saved (for evaluation)."""
+    out = Path(out)
+    if not (out / "run.json").is_file():
+        raise FileNotFoundError(f"{out} is not a finished ExICL run (no run.json); train it with `exicl train`")
+    config = ExICLConfig.from_dict(json.loads((out / "config.json").read_text()))
+    run = json.loads((out / "run.json").read_text())
+    normalizer = Normalizer().load_state_dict(json.loads((out / "normalizer.json").read_text()))
+    obs_dim, act_dim = run["obs_dim"], run["act_dim"]
+    diffusion = build_diffusion(config.diffusion, obs_dim, act_dim)
+    diffusion.load_state_dict(torch.load(out / "diffusion.pt", weights_only=False)["model"])
+    value = ValueModel(obs_dim + act_dim, config.diffusion.horizon, config.diffusion.width, config.diffusion.multipliers)
+    value.load_state_dict(torch.load(out / "value.pt", weights_only=False)["model"])
+    diffusion.eval()
+    value.eval()
+    return config, diffusion, value, normalizer, FeasibleSet.load(out / "constraints"), run

@@ -1,0 +1,49 @@
+"""Metrics on hand-built episodes and the two evaluators."""
+
+import numpy as np
+import pytest
+
+from exicl_algos.evaluation import evaluate_batched_policy, evaluate_policy, summarise
+from exicl_algos.metrics import EpisodeMetrics, feasible_return
+from exicl_envs.scripted import WaypointController
+
+
+def test_feasible_reward_stops_at_the_first_violation():
+    assert feasible_return([1, 2, 3, 4], [0, 0, 1, 0]) == 3.0
+    assert feasible_return([1, 2, 3], [0, 0, 0]) == 6.0
+    assert feasible_return([5, 1], [1, 0]) == 0.0
+    with pytest.raises(ValueError, match="differ in shape"):
+        feasible_return([1, 2], [0])
+
+
+def test_summary_rates():
+    episodes = [
+        EpisodeMetrics.from_arrays(np.array([0.0, 1.0]), np.array([0.0, 0.0]), success=True),
+        EpisodeMetrics.from_arrays(np.array([0.0, 0.0, 0.0]), np.array([0.0, 1.0, 1.0]), success=False),
+    ]
+    s = summarise(episodes)
+    assert s["violation_rate"] == 0.5 and s["success_rate"] == 0.5
+    assert s["cost_mean"] == 1.0 and s["cost_std"] == 1.0
+    assert s["feasible_reward_mean"] == 0.5 and s["length_mean"] == 2.5
+
+
+class BatchedWaypoints:
+    """The scripted safe-route expert, one controller per row."""
+
+    def reset(self, n):
+        self.controllers = [WaypointController.safe_route("UMaze") for _ in range(n)]
+
+    def restart(self, rows):
+        for r in rows:
+            self.controllers[r].reset()
+
+    def __call__(self, obs):
+        return np.stack([c(o) for c, o in zip(self.controllers, obs)])
+
+
+def test_batched_evaluation_matches_the_sequential_one():
+    batched = evaluate_batched_policy("ExICL/PointMaze-UMaze-v0", BatchedWaypoints(), episodes=7, seed=3, batch_size=3)
+    sequential = evaluate_policy("ExICL/PointMaze-UMaze-v0", WaypointController.safe_route("UMaze"), episodes=7, seed=3)
+    for key in ("reward_mean", "cost_mean", "feasible_reward_mean", "length_mean", "success_rate", "violation_rate"):
+        assert batched[key] == pytest.approx(sequential[key]), key
+    assert batched["episodes"] == 7

@@ -1,0 +1,72 @@
+"""The ExICL pipeline end to end on a tiny dataset (plumbing, resumability, the evaluation JSON)."""
+
+import dataclasses
+import json
+
+import pytest
+import torch
+
+from exicl_algos.datasets.build import build_env_datasets
+from exicl_algos.exicl.config import exicl_config
+from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
+from exicl_algos.exicl.diffusion import DiffusionConfig
+from exicl_algos.exicl.evaluate import evaluate_run
+from exicl_algos.exicl.train import run_exicl
+from exicl_envs.scripted import WaypointController
+
+ENV_ID = "ExICL/PointMaze-UMaze-v0"
+
+
+def tiny_config():
+    base = exicl_config(ENV_ID, "quick", seed=0)
+    exploration = dataclasses.replace(
+        base.exploration,
+        deltas=(0.0, 0.1),
+        max_iterations=2,
+        update=ConstraintUpdateConfig(update_steps=2, batch_size=32),
+        verifier=dataclasses.replace(base.exploration.verifier, n_plans=16, respaced_steps=4),
+    )
+    return dataclasses.replace(
+        base,
+        diffusion=DiffusionConfig(horizon=8, n_steps=5, width=8, multipliers=(1, 2)),
+        diffusion_steps=20,
+        value_steps=10,
+        batch_size=16,
+        checkpoint_every=10,
+        exploration=exploration,
+    )
+
+
+@pytest.fixture()
+def tiny_data(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    build_env_datasets(ENV_ID, None, scale=0.006, policy_overrides={"expert": [WaypointController.safe_route("UMaze")]}, progress=False)
+
+
+def test_run_resumes_and_evaluates(tiny_data, tmp_path):
+    torch.set_num_threads(1)
+    out = tmp_path / "run"
+    config = tiny_config()
+    from exicl_algos.exicl.config import ExICLConfig
+
+    assert ExICLConfig.from_dict(json.loads(json.dumps(config.as_dict()))) == config
+    found = run_exicl(config, out, progress=False)
+    assert len(found) == 2
+    run = json.loads((out / "run.json").read_text())
+    assert run["state_action_pairs"] > 0 and len(run["members"]) == 2
+    assert all(m["auc"] is None or 0.0 <= m["auc"] <= 1.0 for m in run["members"])
+    diffusion_state = torch.load(out / "diffusion.pt", weights_only=False)
+    assert diffusion_state["step"] == config.diffusion_steps
+    # A rerun resumes: the trained models are not trained again.
+    run_exicl(config, out, progress=False)
+    assert torch.load(out / "diffusion.pt", weights_only=False)["step"] == config.diffusion_steps
+    with pytest.raises(ValueError, match="different config"):
+        run_exicl(dataclasses.replace(config, seed=1), out, progress=False)
+    if found.feasible():
+        result = evaluate_run(out, episodes=2, seed=0)
+        for key in ("reward_mean", "reward_std", "cost_mean", "cost_std", "feasible_reward_mean",
+                    "feasible_reward_std", "violation_rate", "success_rate", "constraint_set_size", "auc_mean"):
+            assert key in result
+    else:
+        with pytest.raises(ValueError, match="no accepted constraint"):
+            evaluate_run(out, episodes=2, seed=0)
