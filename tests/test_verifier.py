@@ -151,3 +151,24 @@ def test_exploration_finds_feasible_constraints_that_round_trip(toy, tmp_path):
     assert loaded.select("sparsest")[0].sparsity == min(m.sparsity for m in loaded.members)
     with pytest.raises(ValueError, match="unknown selection"):
         loaded.select("best")
+
+
+def test_exploration_baselines_go_through_the_same_verifier(toy):
+    from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
+    from exicl_algos.exicl.cost_model import CostModel
+    from exicl_algos.exicl.exploration import ExplorationConfig
+    from exicl_algos.exicl.exploration_baselines import perturbed, random_init_candidates, random_noise_candidates
+
+    diffusion, normalizer, experts = toy
+    base = CostModel(4, feature_dims=(0, 1), hidden=(32,))
+    same = perturbed(base, 0.0, torch.Generator().manual_seed(0))
+    x = torch.randn(3, H, 4)
+    steps = torch.zeros(3, dtype=torch.long)
+    assert torch.equal(same.cost(x, steps), base.cost(x, steps))
+    assert not torch.equal(perturbed(base, 0.5, torch.Generator().manual_seed(0)).cost(x, steps), base.cost(x, steps))
+    small = VerifierConfig(n_plans=32, guide_scale=1.0, match_tolerance=0.3, respaced_steps=5)
+    noise = random_noise_candidates(diffusion, experts, base, 1.0, small, n=2, sigma=0.3)
+    assert len(noise) == 2 and all(m.extra["method"] == "random_noise" for m in noise.members)
+    config = ExplorationConfig(max_iterations=2, update=ConstraintUpdateConfig(update_steps=2, batch_size=32), verifier=small)
+    init = random_init_candidates(diffusion, experts, lambda: CostModel(4, feature_dims=(0, 1), hidden=(32,)), config, n=2)
+    assert len(init) == 2 and [m.extra["init_seed"] for m in init.members] == [0, 1]
