@@ -24,9 +24,13 @@ CHECKPOINT_NORMALIZER = "checkpoint_vecnormalize.pkl"
 PROGRESS_FILE = "training.json"
 
 
-def make_training_env(config: ExpertConfig) -> VecEnv:
+def make_training_env(config: ExpertConfig, wrap=None) -> VecEnv:
+    """The vectorised training env; ``wrap`` (env -> env) is applied first (e.g. a different cost)."""
+
     def factory():
         env = gymnasium.make(config.env_id)
+        if wrap is not None:
+            env = wrap(env)
         if config.maze_shaping:
             env = GeodesicShaping(env, scale=config.maze_shaping, costly_penalty=config.maze_costly_penalty)
         return Monitor(env)
