@@ -1,0 +1,83 @@
+"""Report finished ExICL runs: training figures from run.json, planner figures from a fresh evaluation.
+
+    python benchmarks/exicl_report.py --run runs/exicl-umaze-quick-s0 --episodes 100 \
+        --out results/exicl_pointmaze.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import torch
+
+from exicl_algos.exicl.evaluate import evaluate_run
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", type=Path, action="append", required=True, help="run directory (repeatable)")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    torch.set_num_threads(2)
+    runs_flag = " ".join(f"--run {r}" for r in args.run)
+    lines = [
+        "# ExICL runs",
+        "",
+        f"Command: `python benchmarks/exicl_report.py {runs_flag} --episodes {args.episodes} --seed {args.seed} --out {args.out}`",
+        "",
+        "Training figures come from each run's `run.json` (written by `exicl train`); planner figures from",
+        f"`exicl evaluate` semantics: {args.episodes} batched episodes, seeds {args.seed}..{args.seed + args.episodes - 1},",
+        "planner guided by the largest-delta accepted constraint. 2-core CPU machine.",
+        "",
+        "| env | run | train wall-clock | set size (accepted/all) | AUC per member | feasible reward | cost | violation rate | success rate | eval wall-clock |",
+        "|---|---|---:|---:|---|---:|---:|---:|---:|---:|",
+    ]
+    details = []
+    for run_dir in args.run:
+        run = json.loads((run_dir / "run.json").read_text())
+        started = time.time()
+        try:
+            result = evaluate_run(run_dir, args.episodes, args.seed)
+            planner = (
+                f"{result['feasible_reward_mean']:.2f} ± {result['feasible_reward_std']:.2f} | "
+                f"{result['cost_mean']:.2f} ± {result['cost_std']:.2f} | {result['violation_rate']:.2f} | "
+                f"{result['success_rate']:.2f} | {time.time() - started:.0f} s"
+            )
+        except ValueError as err:  # no accepted constraint
+            planner = f"{err} | – | – | – | –"
+        members = run["members"]
+        aucs = ", ".join("–" if m["auc"] is None else f"{m['auc']:.3f}" for m in members)
+        accepted = sum(m["accepted"] for m in members)
+        lines.append(
+            f"| `{run['env_id']}` | `{run_dir}` | {run['wall_clock_s'] / 60:.1f} min | {accepted}/{len(members)} | {aucs} | {planner} |"
+        )
+        details.append(f"## `{run_dir}`")
+        details.append("")
+        details.append(f"{run['state_action_pairs']} state-action pairs, {run['training_windows']} training windows "
+                       f"({run['expert_windows']} expert), {run['held_out_pairs']} held-out labelled pairs for the AUC.")
+        details.append("")
+        details.append("| member | delta | accepted | iterations | lambda | match rate | divergence | plan cost | expert cost | sparsity | AUC | wall-clock |")
+        details.append("|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+        for m in members:
+            v = m["verdict"]
+            details.append(
+                f"| {m['index']} | {m['delta']} | {m['accepted']} | {m['iterations']} | {m['lagrange_multiplier']:.2f} "
+                f"| {v['match_rate']:.3f} | {v['divergence']:.3f} | {v['plan_cost']:.3f} | {v['expert_cost']:.3f} "
+                f"| {m['sparsity']:.3f} | {'–' if m['auc'] is None else format(m['auc'], '.3f')} | {m['extra'].get('wall_clock_s', 0)} s |"
+            )
+        details.append("")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_name(f".{args.out.name}.tmp")
+    tmp.write_text("\n".join(lines + [""] + details))
+    os.replace(tmp, args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
