@@ -48,6 +48,7 @@ class ExplorationConfig:
     plan_cost_limit: float = 0.1  # epsilon in lambda's update (mean V_c of plans allowed)
     plan_buffer: int = 2048  # most recent plans kept for the constraint update
     support_tolerance: float = 0.3  # plan steps within this (normalised) distance of expert data are "supported"
+    support_points: int = 20_000  # expert transitions the support test compares against (subsampled)
     learning_rate: float = 1e-2  # Adam step size of the cost model
     update: ConstraintUpdateConfig = field(default_factory=ConstraintUpdateConfig)
     verifier: VerifierConfig = field(default_factory=VerifierConfig)
@@ -74,7 +75,12 @@ def explore(
     if list(config.deltas) != sorted(config.deltas):
         raise ValueError(f"deltas must increase, got {config.deltas}")
     probe = expert_windows if probe_windows is None else probe_windows
-    expert_steps = expert_windows[..., :].reshape(-1, expert_windows.shape[-1])
+    # Expert steps, subsampled: the support test is a nearest-neighbour search of every plan
+    # step against these, so its cost grows with their number.
+    expert_steps = expert_windows.reshape(-1, expert_windows.shape[-1])
+    if expert_steps.shape[0] > config.support_points:
+        pick = torch.randperm(expert_steps.shape[0], generator=torch.Generator().manual_seed(0))[: config.support_points]
+        expert_steps = expert_steps[pick]
     alphas_cumprod = diffusion.alphas_cumprod
     found = FeasibleSet()
     phi_delta = copy.deepcopy(initial_cost)
