@@ -92,8 +92,15 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     config_path = out / "config.json"
-    if config_path.is_file() and json.loads(config_path.read_text()) != json.loads(json.dumps(config.as_dict())):
-        raise ValueError(f"{out} holds a run with a different config; use another --out")
+    if config_path.is_file():
+        # The trained models depend on everything but the exploration settings; changing
+        # those only re-runs the (not checkpointed) exploration on the same models.
+        recorded = json.loads(config_path.read_text())
+        current = json.loads(json.dumps(config.as_dict()))
+        recorded.pop("exploration", None)
+        current.pop("exploration", None)
+        if recorded != current:
+            raise ValueError(f"{out} holds a run with a different config; use another --out")
     _write_json(config_path, config.as_dict())
     torch.manual_seed(config.seed)
     started = time.time()
