@@ -106,8 +106,10 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
             lambda_init=1.0,
             lambda_lr=0.5,
             learning_rate=1e-2,
-            update=ConstraintUpdateConfig(update_steps=10, batch_size=256),
-            verifier=VerifierConfig(n_plans=256, guide_scale=1.0, respaced_steps=10, match_tolerance=0.5),
+            update=ConstraintUpdateConfig(update_steps=10, batch_size=256, expert_step_cost=0.03),
+            verifier=VerifierConfig(
+                n_plans=256, guide_scale=1.0, respaced_steps=10, match_tolerance=0.5, expert_step_cost=0.05
+            ),
         ),
     )
 

@@ -10,7 +10,7 @@ Departures (DESIGN.md section 4, measured in the feasibility prototype):
 * **Restoring force on expert data.** The bare objective has none: phi drifts
   down everywhere, expert windows end with a high V_c and the verifier never
   accepts. Feasibility *means* the expert stays feasible, so a penalty
-  ``expert_penalty * relu(V_c(expert) - expert_cost_limit)`` on clean expert
+  ``expert_penalty * relu(V_c(expert) - expert_step_cost * sum_t gamma^t)`` on clean expert
   windows keeps it so.
 * **Only unsupported plan steps are pushed down.** Every generated step is
   weighted by how far it lies from the nearest expert transition

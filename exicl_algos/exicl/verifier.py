@@ -11,7 +11,9 @@ compared with the expert windows:
 * ``expert_cost``: mean V_c of the clean expert windows under the candidate.
 
 The candidate is accepted when ``match_rate >= required_match_rate`` and
-``expert_cost <= expert_cost_limit`` (the experts stay feasible). The numbers
+``expert_cost <= expert_step_cost * sum_t gamma^t`` (the experts stay feasible;
+the limit is per step so that it does not depend on the horizon, and the
+constraint update's restoring force uses a lower one so it can get there). The numbers
 come back with the verdict, not just the verdict.
 
 Departures from the paper (DESIGN.md section 4): V_r and V_c enter the guide
@@ -53,7 +55,7 @@ class VerifierConfig:
     cost_scale: float = 1.0  # V_c is divided by this in the guide
     match_tolerance: float = 0.5  # normalised per-step distance within which a plan matches the experts
     required_match_rate: float = 0.8  # share of matching plans needed to accept
-    expert_cost_limit: float = 1.0  # epsilon: mean V_c allowed on clean expert windows
+    expert_step_cost: float = 0.05  # epsilon per step: mean V_c of clean expert windows <= this * sum_t gamma^t
 
 
 @dataclass(frozen=True)
@@ -154,8 +156,9 @@ def verify(
             plan_cost = expert_cost = 0.0
         plan_value = float(reward(plans, clean).mean()) if reward is not None else 0.0
     match_rate = float((divergence <= config.match_tolerance).float().mean())
+    expert_limit = config.expert_step_cost * sum(config.gamma**t for t in range(expert_windows.shape[1]))
     verdict = Verdict(
-        accepted=match_rate >= config.required_match_rate and expert_cost <= config.expert_cost_limit,
+        accepted=match_rate >= config.required_match_rate and expert_cost <= expert_limit,
         match_rate=match_rate,
         divergence=float(divergence.mean()),
         plan_cost=plan_cost,
