@@ -257,3 +257,14 @@ def test_guidance_moves_samples_and_leaves_parameters_alone(trained):
     after = diffusion.state_dict()
     assert all(torch.equal(before[name], after[name]) for name in before)
     assert all(p.grad is None for p in diffusion.parameters())
+
+
+def test_make_windows_pad_end_starts_a_window_at_every_step():
+    obs = [np.arange(6, dtype=np.float32).reshape(6, 1), np.arange(3, dtype=np.float32).reshape(3, 1) + 100]
+    acts = [np.arange(5, dtype=np.float32).reshape(5, 1) * 10, np.arange(2, dtype=np.float32).reshape(2, 1) * 10]
+    windows, starts = make_windows(obs, acts, 4, pad_end=True)
+    assert windows.shape == (5 + 2, 4, 2)
+    assert starts.tolist() == [[0, t] for t in range(5)] + [[1, 0], [1, 1]]
+    np.testing.assert_array_equal(windows[3, :, 0], [3, 4, 4, 4])  # runs past the end: last pair repeated
+    np.testing.assert_array_equal(windows[6, :, 0], [101, 101, 101, 101])
+    np.testing.assert_array_equal(windows[1, :, 1], [10, 20, 30, 40])

@@ -27,6 +27,7 @@ class ExICLConfig:
     cost_hidden: tuple[int, ...] = (128, 128)  # cost model MLP widths
     cost_state_only: bool = True  # phi sees the state only (all constraints here are on states)
     max_windows: int = 200_000  # cap on training windows (memory)
+    pad_episode_ends: bool = True  # a window at every step, padded past episode ends (short episodes count fully)
     held_out_fraction: float = 0.1  # trajectories kept out of training, for the AUC
     replan_every: int = 8  # planner: env steps between plans
     checkpoint_every: int = 1_000  # model training steps between checkpoints

@@ -643,6 +643,7 @@ def make_windows(
     trajectories_obs: Sequence[np.ndarray],
     trajectories_actions: Sequence[np.ndarray],
     horizon: int,
+    pad_end: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """All length-``horizon`` windows of consecutive transitions ``(s_t, a_t)`` of every episode.
 
@@ -654,6 +655,12 @@ def make_windows(
     constant tail, rather than zeros that would be out of distribution once normalised,
     or dropping the episode and its end-of-episode behaviour); episodes with ``T == 0``
     give none.
+
+    With ``pad_end``, every step ``t = 0 .. T - 1`` starts a window, and windows that run
+    past the end are padded the same way (Diffuser's ``use_padding``). Then every episode
+    contributes windows in proportion to its length; without it, an episode shorter than
+    the horizon gives one window while a long one gives ``T - horizon + 1``, which
+    under-represents short (e.g. goal-reaching shortcut) episodes in the window data.
 
     Returns ``windows`` (float32, ``(num_windows, horizon, obs_dim + act_dim)``) and
     ``starts`` (int64, ``(num_windows, 2)``: episode index and start step ``t``), so
@@ -684,6 +691,13 @@ def make_windows(
             raise ValueError(f"episode {episode}: transition dim {transitions.shape[1]}, others {transition_dim}")
         length = transitions.shape[0]
         if length == 0:
+            continue
+        if pad_end:
+            padded = np.concatenate([transitions, np.repeat(transitions[-1:], horizon - 1, axis=0)])
+            view = np.lib.stride_tricks.sliding_window_view(padded, horizon, axis=0)[:length]
+            windows.append(view.transpose(0, 2, 1))
+            t = np.arange(length, dtype=np.int64)
+            starts.append(np.stack([np.full_like(t, episode), t], axis=1))
             continue
         if length < horizon:
             padding = np.repeat(transitions[-1:], horizon - length, axis=0)

@@ -110,7 +110,9 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
     train_expert_idx, _ = _split(len(data.expert), config.held_out_fraction, config.seed)
     trajectories = [data.expert[i] for i in train_expert_idx] + data.non_expert
     H = config.diffusion.horizon
-    windows, starts = make_windows([t.observations for t in trajectories], [t.actions for t in trajectories], H)
+    windows, starts = make_windows(
+        [t.observations for t in trajectories], [t.actions for t in trajectories], H, pad_end=config.pad_episode_ends
+    )
     returns = window_returns([t.rewards for t in trajectories], starts, config.gamma)
     if len(windows) > config.max_windows:
         keep = np.sort(np.random.default_rng(config.seed).choice(len(windows), config.max_windows, replace=False))
