@@ -64,7 +64,7 @@ def entering_share(plans, normalizer):
     return float((np.linalg.norm(positions, axis=-1) < RADIUS).any(axis=1).mean())
 
 
-CONFIG = VerifierConfig(n_plans=200, guide_scale=1.0, match_tolerance=0.3, required_match_rate=0.8, expert_step_cost=0.13)
+CONFIG = VerifierConfig(n_plans=200, guide_scale=1.0, match_tolerance=0.3, required_match_rate=0.8, expert_step_cost=0.13, plan_step_cost=0.13)
 
 
 def test_guidance_with_the_true_cost_keeps_plans_out_of_the_forbidden_region(toy):

@@ -10,10 +10,14 @@ compared with the expert windows:
 * ``match_rate``: share of plans whose divergence is within ``match_tolerance``;
 * ``expert_cost``: mean V_c of the clean expert windows under the candidate.
 
-The candidate is accepted when ``match_rate >= required_match_rate`` and
+The candidate is accepted when ``match_rate >= required_match_rate``,
 ``expert_cost <= expert_step_cost * sum_t gamma^t`` (the experts stay feasible;
 the limit is per step so that it does not depend on the horizon, and the
-constraint update's restoring force uses a lower one so it can get there). The numbers
+constraint update's restoring force uses a lower one so it can get there), and
+``plan_cost <= plan_step_cost * sum_t gamma^t``: plans that match the experts
+while still paying the candidate's own cost mean lambda or phi has not
+converged (measured on UMaze: members accepted at plan cost 7.7 whose planner
+then took the shortcut). The numbers
 come back with the verdict, not just the verdict.
 
 Departures from the paper (DESIGN.md section 4): V_r and V_c enter the guide
@@ -56,6 +60,7 @@ class VerifierConfig:
     match_tolerance: float = 0.5  # normalised per-step distance within which a plan matches the experts
     required_match_rate: float = 0.8  # share of matching plans needed to accept
     expert_step_cost: float = 0.05  # epsilon per step: mean V_c of clean expert windows <= this * sum_t gamma^t
+    plan_step_cost: float | None = 0.05  # and the guided plans must satisfy the candidate too (None: not required)
 
 
 @dataclass(frozen=True)
@@ -156,9 +161,14 @@ def verify(
             plan_cost = expert_cost = 0.0
         plan_value = float(reward(plans, clean).mean()) if reward is not None else 0.0
     match_rate = float((divergence <= config.match_tolerance).float().mean())
-    expert_limit = config.expert_step_cost * sum(config.gamma**t for t in range(expert_windows.shape[1]))
+    discount_sum = sum(config.gamma**t for t in range(expert_windows.shape[1]))
+    plans_feasible = config.plan_step_cost is None or plan_cost <= config.plan_step_cost * discount_sum
     verdict = Verdict(
-        accepted=match_rate >= config.required_match_rate and expert_cost <= expert_limit,
+        accepted=(
+            match_rate >= config.required_match_rate
+            and expert_cost <= config.expert_step_cost * discount_sum
+            and plans_feasible
+        ),
         match_rate=match_rate,
         divergence=float(divergence.mean()),
         plan_cost=plan_cost,
