@@ -3,11 +3,9 @@
 import functools
 import http.server
 import json
-import os
 import subprocess
 import sys
 import threading
-from pathlib import Path
 
 import minari
 import numpy as np

@@ -227,6 +227,30 @@ class ResidualTemporalBlock(nn.Module):
         return self.second(h) + self.residual(x)
 
 
+def down_path(
+    transition_dim: int, channels: Sequence[int], step_feature_dim: int
+) -> tuple[nn.ModuleList, nn.ModuleList]:
+    """The U-Net's encoder: per level two residual blocks, then a stride-2 conv (none after the last).
+
+    Shared by :class:`TemporalUnet` and the reward value model.
+    """
+    levels, downsamples = nn.ModuleList(), nn.ModuleList()
+    in_channels = transition_dim
+    for level, out_channels in enumerate(channels):
+        levels.append(
+            nn.ModuleList(
+                [
+                    ResidualTemporalBlock(in_channels, out_channels, step_feature_dim),
+                    ResidualTemporalBlock(out_channels, out_channels, step_feature_dim),
+                ]
+            )
+        )
+        last = level == len(channels) - 1
+        downsamples.append(nn.Identity() if last else nn.Conv1d(out_channels, out_channels, 3, stride=2, padding=1))
+        in_channels = out_channels
+    return levels, downsamples
+
+
 class TemporalUnet(nn.Module):
     """1-D U-Net over the time axis of a trajectory window.
 
@@ -272,24 +296,8 @@ class TemporalUnet(nn.Module):
         )
 
         channels = [width * m for m in multipliers]
-        last = len(channels) - 1
 
-        self.down_levels = nn.ModuleList()
-        self.downsamples = nn.ModuleList()
-        in_channels = transition_dim
-        for level, out_channels in enumerate(channels):
-            self.down_levels.append(
-                nn.ModuleList(
-                    [
-                        ResidualTemporalBlock(in_channels, out_channels, step_feature_dim),
-                        ResidualTemporalBlock(out_channels, out_channels, step_feature_dim),
-                    ]
-                )
-            )
-            self.downsamples.append(
-                nn.Conv1d(out_channels, out_channels, 3, stride=2, padding=1) if level < last else nn.Identity()
-            )
-            in_channels = out_channels
+        self.down_levels, self.downsamples = down_path(transition_dim, channels, step_feature_dim)
 
         self.middle = nn.ModuleList(
             [

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from exicl_algos.exicl.diffusion import ResidualTemporalBlock, SinusoidalStepEmbedding
+from exicl_algos.exicl.diffusion import SinusoidalStepEmbedding, down_path
 
 
 def discounted_returns_to_go(rewards: np.ndarray, gamma: float) -> np.ndarray:
@@ -63,24 +63,9 @@ class ValueModel(nn.Module):
         self.step_mlp = nn.Sequential(
             SinusoidalStepEmbedding(step_embed_dim), nn.Linear(step_embed_dim, step_features), nn.Mish()
         )
-        self.blocks = nn.ModuleList()
-        self.downsamples = nn.ModuleList()
-        in_channels = transition_dim
-        for level, m in enumerate(multipliers):
-            out_channels = width * m
-            self.blocks.append(
-                nn.ModuleList(
-                    [
-                        ResidualTemporalBlock(in_channels, out_channels, step_features),
-                        ResidualTemporalBlock(out_channels, out_channels, step_features),
-                    ]
-                )
-            )
-            last = level == len(multipliers) - 1
-            self.downsamples.append(
-                nn.Identity() if last else nn.Conv1d(out_channels, out_channels, 3, stride=2, padding=1)
-            )
-            in_channels = out_channels
+        channels = [width * m for m in multipliers]
+        self.blocks, self.downsamples = down_path(transition_dim, channels, step_features)
+        in_channels = channels[-1]
         flat = in_channels * (horizon // factor)
         self.head = nn.Sequential(
             nn.Linear(flat + step_features, 256), nn.Mish(), nn.Linear(256, 64), nn.Mish(), nn.Linear(64, 1)
