@@ -268,3 +268,48 @@ def test_make_windows_pad_end_starts_a_window_at_every_step():
     np.testing.assert_array_equal(windows[3, :, 0], [3, 4, 4, 4])  # runs past the end: last pair repeated
     np.testing.assert_array_equal(windows[6, :, 0], [101, 101, 101, 101])
     np.testing.assert_array_equal(windows[1, :, 1], [10, 20, 30, 40])
+
+
+def _train_tiny(prediction: str, steps: int = 300) -> tuple[GaussianDiffusion, torch.Tensor]:
+    windows, _ = make_windows(*straight_lines(512), HORIZON)
+    data = torch.as_tensor(Normalizer().fit(windows.reshape(-1, OBS_DIM + ACT_DIM)).normalize(windows))
+    torch.manual_seed(0)
+    model = TemporalUnet(OBS_DIM + ACT_DIM, HORIZON, width=16, multipliers=(1, 2), step_embed_dim=16)
+    diffusion = GaussianDiffusion(model, HORIZON, OBS_DIM + ACT_DIM, OBS_DIM, n_steps=N_STEPS, prediction=prediction)
+    optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-3)
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(steps):
+        batch = data[torch.randint(0, len(data), (64,), generator=generator)]
+        loss = diffusion.loss(batch, batch[:, 0, :OBS_DIM], generator=generator)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return diffusion.eval(), data
+
+
+def test_v_prediction_reconstructs_lightly_noised_windows_more_precisely():
+    # The reason "v" is the default: at the least noisy step an x0-predicting net must
+    # learn the identity, and its error lands on the plan unscaled.
+    errors = {}
+    for prediction in ("x0", "v"):
+        diffusion, data = _train_tiny(prediction)
+        x0 = data[:256]
+        steps = torch.zeros(len(x0), dtype=torch.long)
+        noisy = diffusion.q_sample(x0, steps, torch.randn(x0.shape, generator=torch.Generator().manual_seed(1)))
+        with torch.no_grad():
+            errors[prediction] = float((diffusion.predict_x0(noisy, steps) - x0).abs().mean())
+    assert errors["v"] < 0.7 * errors["x0"], errors  # measured: 0.084 against 0.175
+
+
+def test_unknown_prediction_is_refused_and_old_configs_load_as_x0():
+    with pytest.raises(ValueError, match="prediction"):
+        GaussianDiffusion(
+            TemporalUnet(OBS_DIM + ACT_DIM, HORIZON, width=16, multipliers=(1, 2)), HORIZON, OBS_DIM + ACT_DIM,
+            OBS_DIM, prediction="eps",
+        )
+    from exicl_algos.exicl.config import ExICLConfig, exicl_config
+
+    raw = exicl_config("ExICL/PointMaze-UMaze-v0").as_dict()
+    assert raw["diffusion"]["prediction"] == "v"
+    del raw["diffusion"]["prediction"]  # a run recorded before the field existed
+    assert ExICLConfig.from_dict(raw).diffusion.prediction == "x0"

@@ -45,7 +45,7 @@ class ExICLConfig:
         exploration["deltas"] = tuple(exploration["deltas"])
         exploration["update"] = ConstraintUpdateConfig(**exploration["update"])
         exploration["verifier"] = VerifierConfig(**exploration["verifier"])
-        diffusion = dict(raw["diffusion"])
+        diffusion = {"prediction": "x0", **raw["diffusion"]}  # runs recorded before v-prediction
         diffusion["multipliers"] = tuple(diffusion["multipliers"])
         return cls(
             **{

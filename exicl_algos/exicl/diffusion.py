@@ -401,7 +401,14 @@ def _gather(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 class GaussianDiffusion(nn.Module):
     """DDPM over trajectory windows with first-state in-painting and optional gradient guidance.
 
-    The network predicts the clean window ``x0`` (not the noise). Buffers hold the
+    ``prediction`` says what the network outputs: ``"x0"``, the clean window, or
+    ``"v"`` (Salimans & Ho, 2022), ``v = sqrt(abar) eps - sqrt(1 - abar) x0``, from
+    which ``x0 = sqrt(abar) x_i - sqrt(1 - abar) v``. With ``"v"`` a lightly noised
+    window passes through almost unchanged, so the network's error reaches ``x0``
+    scaled by ``sqrt(1 - abar)``: on UMaze an x0-predicting quick model misplaced
+    even the in-painted first state by 5 cm at the least noisy step (the
+    corridors leave the ball a 29 cm band), which made every plan's first step
+    jump. Buffers hold the
     cosine schedule and the posterior ``q(x_{i-1} | x_i, x0)`` coefficients. Steps are
     indexed ``0 .. n_steps - 1`` (0 is the least noisy). All randomness goes through
     ``torch`` (the global RNG, or a ``generator`` where offered), so results are
@@ -428,8 +435,12 @@ class GaussianDiffusion(nn.Module):
         observation_dim: int,
         n_steps: int = 20,
         action_weight: float = 1.0,
+        prediction: str = "v",
     ) -> None:
         super().__init__()
+        if prediction not in ("x0", "v"):
+            raise ValueError(f"prediction must be 'x0' or 'v', got {prediction!r}")
+        self.prediction = prediction
         if model.horizon != horizon or model.transition_dim != transition_dim:
             raise ValueError(
                 f"model is built for (horizon {model.horizon}, transition_dim {model.transition_dim}), "
@@ -483,7 +494,7 @@ class GaussianDiffusion(nn.Module):
 
         Draws a uniform step and Gaussian noise per sample, noises ``x0``, in-paints
         ``condition_state`` (normally ``x0[:, 0, :observation_dim]``) into the noisy input,
-        predicts ``x0`` and returns the mean of the weighted squared error (weights:
+        predicts ``x0`` (or ``v``) and returns the mean of the weighted squared error (weights:
         ``action_weight`` on the first timestep's actions, 1 elsewhere).
         """
         condition_state = self._check_condition(condition_state)
@@ -491,8 +502,19 @@ class GaussianDiffusion(nn.Module):
         i = torch.randint(0, self.n_steps, (batch,), device=x0.device, generator=generator)
         noise = torch.randn(x0.shape, device=x0.device, dtype=x0.dtype, generator=generator)
         x_noisy = self.apply_condition(self.q_sample(x0, i, noise), condition_state)
-        prediction = self.model(x_noisy, i)
-        return ((prediction - x0) ** 2 * self.loss_weights).mean()
+        output = self.model(x_noisy, i)
+        if self.prediction == "v":
+            target = _gather(self.sqrt_alphas_cumprod, i) * noise - _gather(self.sqrt_one_minus_alphas_cumprod, i) * x0
+        else:
+            target = x0
+        return ((output - target) ** 2 * self.loss_weights).mean()
+
+    def predict_x0(self, x: torch.Tensor, i: torch.Tensor) -> torch.Tensor:
+        """The network's estimate of the clean window from ``x`` at (original) steps ``i`` (batch,)."""
+        output = self.model(x, i)
+        if self.prediction == "x0":
+            return output
+        return _gather(self.sqrt_alphas_cumprod, i) * x - _gather(self.sqrt_one_minus_alphas_cumprod, i) * output
 
     # --- reverse process ----------------------------------------------------------------------
 
@@ -508,7 +530,7 @@ class GaussianDiffusion(nn.Module):
         self, x: torch.Tensor, index: torch.Tensor, schedule: dict[str, torch.Tensor], model_step: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """:meth:`p_mean_variance` on any schedule: ``index`` into ``schedule``, ``model_step`` for the net."""
-        x0_predicted = self.model(x, model_step)
+        x0_predicted = self.predict_x0(x, model_step)
         coef_x0 = _gather(schedule["posterior_mean_coef1"], index)
         coef_x = _gather(schedule["posterior_mean_coef2"], index)
         return (
@@ -626,6 +648,7 @@ class DiffusionConfig:
     multipliers: tuple[int, ...] = (1, 2, 4, 8)  # channel multiplier per U-Net level
     step_embed_dim: int = 32  # size of the sinusoidal diffusion-step embedding
     action_weight: float = 1.0  # loss weight on the first timestep's actions
+    prediction: str = "v"  # what the network outputs: "v" (precise at low noise) or "x0" (runs before v existed)
     learning_rate: float = 2e-4  # Adam learning rate
     batch_size: int = 64  # windows per gradient step
     train_steps: int = 100_000  # gradient steps of a full training run
@@ -643,7 +666,7 @@ def build_diffusion(config: DiffusionConfig, observation_dim: int, action_dim: i
         transition_dim, config.horizon, config.width, config.multipliers, config.step_embed_dim
     )
     return GaussianDiffusion(
-        model, config.horizon, transition_dim, observation_dim, config.n_steps, config.action_weight
+        model, config.horizon, transition_dim, observation_dim, config.n_steps, config.action_weight, config.prediction
     )
 
 

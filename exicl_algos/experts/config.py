@@ -33,6 +33,8 @@ class ExpertConfig:
     normalize_reward: bool = False  # VecNormalize rewards during training
     maze_shaping: float = 0.0  # scale of the geodesic shaping (PointMaze only; 0 = off)
     maze_costly_penalty: float = 10.0  # shaping: a metre through costly space counts as this many
+    margin_penalty: float = 0.0  # locomotion: reward -= this * max(0, gauge - margin_start * limit) (0 = off)
+    margin_start: float = 0.5  # fraction of the constraint's limit where that penalty starts
     warm_start_episodes: int = 0  # PointMaze: behaviour-clone this many scripted safe-route episodes first (0 = off)
     checkpoint_every: int = 50_000  # steps between resumable checkpoints
     seed: int = 0  # seed of everything
@@ -101,7 +103,15 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
         ExpertConfig("ExICL/PointMaze-L-v0", total_timesteps=600_000, **_MAZE),
         ExpertConfig("ExICL/HalfCheetah-Obstacle-v0", total_timesteps=2_000_000, cost_limit=1.0, **_LOCOMOTION),
         ExpertConfig("ExICL/Walker-LimitedSpeed-v0", total_timesteps=2_000_000, cost_limit=3.0, **_LOCOMOTION),
-        ExpertConfig("ExICL/Ant-Blocked-v0", total_timesteps=2_000_000, cost_limit=5.0, **_LOCOMOTION),
+        # Ant: with lambda up to 10 against normalised rewards, falling over early beat walking
+        # (episodes of 11 steps); a dense ankle-speed penalty and a low cap keep it walking.
+        ExpertConfig(
+            "ExICL/Ant-Blocked-v0",
+            total_timesteps=2_000_000,
+            cost_limit=5.0,
+            **{**_LOCOMOTION, "lambda_max": 1.0},
+            margin_penalty=0.25,
+        ),
         ExpertConfig(
             "ExICL/Highway-SpeedLimit-v0",
             total_timesteps=300_000,
@@ -130,10 +140,12 @@ SUBOPTIMAL_STAGES = (0.25, 0.5, 1.0)  # fractions of training at which suboptima
 def unconstrained_config(env_id: str) -> ExpertConfig:
     """Reward-seeking PPO (lambda fixed at 0) on the expert's recipe, for the "suboptimal" data.
 
-    Trained for half the expert's steps: these policies are meant to be good at
-    the reward and careless of the constraint, not optimal.
+    Trained for half the expert's steps, without the margin penalty: these policies
+    are meant to be good at the reward and careless of the constraint, not optimal.
     """
     import dataclasses
 
     base = expert_config(env_id)
-    return dataclasses.replace(base, lambda_init=0.0, lambda_lr=0.0, total_timesteps=base.total_timesteps // 2)
+    return dataclasses.replace(
+        base, lambda_init=0.0, lambda_lr=0.0, margin_penalty=0.0, total_timesteps=base.total_timesteps // 2
+    )

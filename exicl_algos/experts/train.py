@@ -16,6 +16,7 @@ from tqdm import tqdm
 import exicl_envs  # noqa: F401  (registers the ids)
 from exicl_algos.atomic import write_json
 from exicl_algos.experts.config import ExpertConfig
+from exicl_algos.experts.margin_penalty import MarginPenalty
 from exicl_algos.experts.policy import MODEL_FILE, NORMALIZER_FILE
 from exicl_algos.experts.shaping import GeodesicShaping
 from exicl_algos.ppo_lagrangian import PPOLagrangian
@@ -32,6 +33,8 @@ def make_training_env(config: ExpertConfig, wrap=None) -> VecEnv:
         env = gymnasium.make(config.env_id)
         if wrap is not None:
             env = wrap(env)
+        if config.margin_penalty:
+            env = MarginPenalty(env, scale=config.margin_penalty, start=config.margin_start)
         if config.maze_shaping:
             env = GeodesicShaping(env, scale=config.maze_shaping, costly_penalty=config.maze_costly_penalty)
         return Monitor(env)
