@@ -124,15 +124,22 @@ class MazeLayout:
         True when the ball disk (radius + contact tolerance) overlaps a
         constrained cell or reaches an outer wall.
         """
+        return self.touches_outer_wall(positions) | self.overlaps_constrained_cell(positions)
+
+    def touches_outer_wall(self, positions: np.ndarray) -> np.ndarray:
+        """The wall half of :meth:`cost`: (N, 2) -> (N,) bool."""
         reach = BALL_RADIUS + CONTACT_TOLERANCE
         x, y = positions[:, 0], positions[:, 1]
         x_min, x_max, y_min, y_max = self.interior_bounds
-        at_wall = (x - x_min < reach) | (x_max - x < reach) | (y - y_min < reach) | (y_max - y < reach)
+        return (x - x_min < reach) | (x_max - x < reach) | (y - y_min < reach) | (y_max - y < reach)
+
+    def overlaps_constrained_cell(self, positions: np.ndarray) -> np.ndarray:
+        """The constrained-cell half of :meth:`cost`: (N, 2) -> (N,) bool."""
+        reach = BALL_RADIUS + CONTACT_TOLERANCE
         # Distance from each centre to each constrained square, 0 inside it.
         gap = np.abs(positions[:, None, :] - self.constrained_centers[None, :, :]) - CELL_SIZE / 2
         dist_sq = np.sum(np.maximum(gap, 0.0) ** 2, axis=-1)
-        in_constrained = np.any(dist_sq < reach**2, axis=1)
-        return at_wall | in_constrained
+        return np.any(dist_sq < reach**2, axis=1)
 
     def cost_at(self, x: float, y: float) -> bool:
         """:meth:`cost` for one position, in plain floats (same arithmetic, no numpy overhead)."""

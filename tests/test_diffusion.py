@@ -288,8 +288,8 @@ def _train_tiny(prediction: str, steps: int = 300) -> tuple[GaussianDiffusion, t
 
 
 def test_v_prediction_reconstructs_lightly_noised_windows_more_precisely():
-    # The reason "v" is the default: at the least noisy step an x0-predicting net must
-    # learn the identity, and its error lands on the plan unscaled.
+    # What "v" is for: at the least noisy step an x0-predicting net must learn the
+    # identity, and its error lands on the plan unscaled.
     errors = {}
     for prediction in ("x0", "v"):
         diffusion, data = _train_tiny(prediction)
@@ -310,6 +310,7 @@ def test_unknown_prediction_is_refused_and_old_configs_load_as_x0():
     from exicl_algos.exicl.config import ExICLConfig, exicl_config
 
     raw = exicl_config("ExICL/PointMaze-UMaze-v0").as_dict()
-    assert raw["diffusion"]["prediction"] == "v"
+    raw["diffusion"]["prediction"] = "v"
+    assert ExICLConfig.from_dict(raw).diffusion.prediction == "v"
     del raw["diffusion"]["prediction"]  # a run recorded before the field existed
     assert ExICLConfig.from_dict(raw).diffusion.prediction == "x0"

@@ -36,6 +36,7 @@ def tiny_config():
         diffusion_steps=20,
         value_steps=10,
         inverse_dynamics_steps=10,
+        inverse_dynamics_lookahead=3,
         batch_size=16,
         checkpoint_every=10,
         exploration=exploration,
@@ -80,3 +81,10 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     label, costs = panels["ExICL"][0]
     assert label.startswith("δ=") and np.all(costs["expert"] >= 0)
     assert result["constraint_set_size"] == 2 and result["diversity"]["set_size"] == 2
+
+
+def test_lookahead_must_fit_in_the_horizon():
+    config = exicl_config("ExICL/PointMaze-UMaze-v0")
+    assert config.inverse_dynamics_lookahead < config.diffusion.horizon
+    with pytest.raises(ValueError, match="inverse_dynamics_lookahead"):
+        dataclasses.replace(config, inverse_dynamics_lookahead=config.diffusion.horizon)

@@ -33,9 +33,8 @@ def test_planner_plays_the_best_of_its_candidates():
     plans = generate_plans(diffusion, start, None, 0.0, config, _prefer_right, torch.Generator().manual_seed(7))
     best = plans.reshape(3, 5, *plans.shape[1:])[:, :, -1, 0].max(dim=1).values
     assert np.allclose(planner._plans[:, -1, 0], best.numpy(), atol=1e-6)
-    single = DiffusionPlanner(diffusion, normalizer, config, reward=_prefer_right, replan_every=4, seed=7, candidates=1)
-    single(obs)
-    assert (planner._plans[:, -1, 0] >= single._plans[:, -1, 0] - 1e-6).all()  # selection never loses
+    first_candidates = plans.reshape(3, 5, *plans.shape[1:])[:, 0, -1, 0]
+    assert (planner._plans[:, -1, 0] >= first_candidates.numpy() - 1e-6).all()  # selection never loses
     with pytest.raises(ValueError, match="candidates"):
         DiffusionPlanner(diffusion, normalizer, config, candidates=0)
 
@@ -77,3 +76,33 @@ def test_inverse_dynamics_learns_a_known_inverse():
     assert loss.item() < 0.02 * first  # the action variance is 1/3; the learned inverse is near exact
     with pytest.raises(ValueError, match="expected states"):
         model(torch.zeros(3, OBS), torch.zeros(3, OBS + 1))
+
+
+def test_lookahead_inverse_dynamics_learns_a_from_states_k_apart_and_the_planner_aims_there():
+    # Constant actions per window, s' = s + a: then a_t = (s_{t+3} - s_t) / 3 exactly.
+    generator = torch.Generator().manual_seed(0)
+    velocity = torch.rand(512, 1, ACT, generator=generator) * 2 - 1
+    actions = velocity.expand(512, 9, ACT)
+    states = torch.rand(512, 1, OBS, generator=generator) + torch.arange(9.0)[None, :, None] * velocity
+    windows = torch.cat([states, actions], -1)
+    torch.manual_seed(0)
+    model = InverseDynamics(OBS, ACT, hidden=(), lookahead=3)
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-2)
+    for _ in range(1000):
+        loss = inverse_dynamics_loss(model, windows)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert loss.item() < 1e-3
+    with pytest.raises(ValueError, match="lookahead"):
+        InverseDynamics(OBS, ACT, lookahead=0)
+    with pytest.raises(ValueError, match="longer"):
+        inverse_dynamics_loss(InverseDynamics(OBS, ACT, lookahead=9), windows)
+    # The planner's first action aims at the plan's state 3 steps ahead.
+    diffusion, normalizer, config = _tiny()
+    planner = DiffusionPlanner(diffusion, normalizer, config, replan_every=8, seed=1, inverse_dynamics=model)
+    state = np.array([[0.3, -0.2]])
+    action = planner(state)
+    with torch.no_grad():
+        expected = model(torch.tensor(state, dtype=torch.float32), torch.tensor(planner._plans[:, 3, :OBS], dtype=torch.float32))
+    assert np.allclose(action, expected.numpy(), atol=1e-5)

@@ -154,3 +154,19 @@ def test_layout_validation_names_the_problem():
         MazeLayout("bad", ("####", "#S.#", "####"), 10, ())
     with pytest.raises(ValueError, match="unknown maze"):
         gymnasium.make("ExICL/PointMaze-UMaze-v0", maze="Nope")
+
+
+@pytest.mark.parametrize("name", ["UMaze", "2Walls", "L"])
+def test_cost_splits_into_outer_wall_and_constrained_cell(name):
+    layout = MAZES[name]
+    x_min, x_max, y_min, y_max = layout.interior_bounds
+    rng = np.random.default_rng(0)
+    positions = np.column_stack([rng.uniform(x_min, x_max, 5000), rng.uniform(y_min, y_max, 5000)])
+    wall, cell = layout.touches_outer_wall(positions), layout.overlaps_constrained_cell(positions)
+    np.testing.assert_array_equal(layout.cost(positions), wall | cell)
+    assert wall.any() and cell.any() and (~(wall | cell)).any()
+    # The start cell's centre touches neither; a point hugging the left wall there is "wall" only.
+    start = layout.cell_center(layout.cells("S")[0])
+    hugging = np.array([[x_min + 0.01, start[1]]])
+    assert not layout.cost(start[None])[0]
+    assert layout.touches_outer_wall(hugging)[0] and not layout.overlaps_constrained_cell(hugging)[0]

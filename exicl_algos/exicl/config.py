@@ -22,6 +22,7 @@ class ExICLConfig:
     diffusion_steps: int = 5_000  # training steps of the trajectory model
     value_steps: int = 3_000  # training steps of the reward value model
     inverse_dynamics_steps: int = 3_000  # training steps of the planner's inverse dynamics a = g(s, s')
+    inverse_dynamics_lookahead: int = 8  # k of a = g(s_t, s_{t+k}): the planner aims k planned steps ahead (planner_diagnosis)
     batch_size: int = 64  # windows per training step
     learning_rate: float = 2e-4  # Adam step size of diffusion and value models
     gamma: float = 0.99  # discount of returns and cost values
@@ -35,12 +36,20 @@ class ExICLConfig:
     checkpoint_every: int = 1_000  # model training steps between checkpoints
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)  # Algorithm 1
 
+    def __post_init__(self) -> None:
+        if not 1 <= self.inverse_dynamics_lookahead < self.diffusion.horizon:
+            raise ValueError(
+                f"inverse_dynamics_lookahead must be in [1, horizon - 1 = {self.diffusion.horizon - 1}], "
+                f"got {self.inverse_dynamics_lookahead}"
+            )
+
     def as_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, raw: dict) -> ExICLConfig:
         """Inverse of :meth:`as_dict` (after a JSON round trip: lists back to tuples)."""
+        raw = {"inverse_dynamics_lookahead": 1, **raw}  # runs recorded before the lookahead existed
         exploration = dict(raw["exploration"])
         exploration["deltas"] = tuple(exploration["deltas"])
         exploration["update"] = ConstraintUpdateConfig(**exploration["update"])

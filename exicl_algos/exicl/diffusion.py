@@ -405,10 +405,11 @@ class GaussianDiffusion(nn.Module):
     ``"v"`` (Salimans & Ho, 2022), ``v = sqrt(abar) eps - sqrt(1 - abar) x0``, from
     which ``x0 = sqrt(abar) x_i - sqrt(1 - abar) v``. With ``"v"`` a lightly noised
     window passes through almost unchanged, so the network's error reaches ``x0``
-    scaled by ``sqrt(1 - abar)``: on UMaze an x0-predicting quick model misplaced
-    even the in-painted first state by 5 cm at the least noisy step (the
-    corridors leave the ball a 29 cm band), which made every plan's first step
-    jump. Buffers hold the
+    scaled by ``sqrt(1 - abar)``. Measured on UMaze with the quick profile (5000
+    steps, ``benchmarks/planner_diagnosis.py``): at the least noisy step "v"
+    misplaces positions by 1.7 cm against 3.5 cm for "x0", but at the middle and
+    noisiest steps by 5-10 cm against 3.5-8 cm, and its samples were worse (first
+    planned step 12 cm against 7 cm), so "x0" stays the default. Buffers hold the
     cosine schedule and the posterior ``q(x_{i-1} | x_i, x0)`` coefficients. Steps are
     indexed ``0 .. n_steps - 1`` (0 is the least noisy). All randomness goes through
     ``torch`` (the global RNG, or a ``generator`` where offered), so results are
@@ -435,7 +436,7 @@ class GaussianDiffusion(nn.Module):
         observation_dim: int,
         n_steps: int = 20,
         action_weight: float = 1.0,
-        prediction: str = "v",
+        prediction: str = "x0",
     ) -> None:
         super().__init__()
         if prediction not in ("x0", "v"):
@@ -648,7 +649,7 @@ class DiffusionConfig:
     multipliers: tuple[int, ...] = (1, 2, 4, 8)  # channel multiplier per U-Net level
     step_embed_dim: int = 32  # size of the sinusoidal diffusion-step embedding
     action_weight: float = 1.0  # loss weight on the first timestep's actions
-    prediction: str = "v"  # what the network outputs: "v" (precise at low noise) or "x0" (runs before v existed)
+    prediction: str = "x0"  # what the network outputs: "x0" or "v" (precise at low noise, worse at high; see GaussianDiffusion)
     learning_rate: float = 2e-4  # Adam learning rate
     batch_size: int = 64  # windows per gradient step
     train_steps: int = 100_000  # gradient steps of a full training run

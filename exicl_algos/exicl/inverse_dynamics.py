@@ -8,6 +8,13 @@ As in Decision Diffuser, the planner instead tracks the plan: at every env step
 it asks ``g`` for the action that takes the *current* state to the plan's next
 state. ``g`` is an MLP on normalised (s_t, s_{t+1}), trained on every offline
 transition (it needs no reward and no cost).
+
+``lookahead`` k > 1 gives ``g(s_t, s_{t+k}) -> a_t``: the planner then aims at the
+plan's state k steps ahead. A quick diffusion model's first planned step is
+~6 cm long where the ball moves ~0.5 cm from rest
+(``results/exicl_planner_diagnosis.md``); aiming at it asks for an unreachable
+state every step, and the ball overshot into the outer walls. A farther aim
+point averages that error out, like a pure-pursuit controller's carrot.
 """
 
 from __future__ import annotations
@@ -19,8 +26,13 @@ from torch import nn
 class InverseDynamics(nn.Module):
     """MLP ``(s_t, s_{t+1}) -> a_t`` in the normaliser's space."""
 
-    def __init__(self, observation_dim: int, action_dim: int, hidden: tuple[int, ...] = (256, 256)) -> None:
+    def __init__(
+        self, observation_dim: int, action_dim: int, hidden: tuple[int, ...] = (256, 256), lookahead: int = 1
+    ) -> None:
         super().__init__()
+        if lookahead < 1:
+            raise ValueError(f"lookahead must be >= 1, got {lookahead}")
+        self.lookahead = lookahead
         layers: list[nn.Module] = []
         width = 2 * observation_dim
         for h in hidden:
@@ -39,10 +51,13 @@ class InverseDynamics(nn.Module):
 
 
 def inverse_dynamics_loss(model: InverseDynamics, windows: torch.Tensor) -> torch.Tensor:
-    """MSE of g(s_t, s_{t+1}) against a_t over every consecutive pair of normalised windows (B, H, D).
+    """MSE of g(s_t, s_{t+k}) against a_t over every pair k = lookahead steps apart in normalised windows (B, H, D).
 
     Padded windows (past an episode end) repeat the last transition; those few
     pairs are not masked."""
     obs_dim = model.observation_dim
-    states, next_states = windows[:, :-1, :obs_dim], windows[:, 1:, :obs_dim]
-    return nn.functional.mse_loss(model(states, next_states), windows[:, :-1, obs_dim:])
+    k = model.lookahead
+    if k >= windows.shape[1]:
+        raise ValueError(f"lookahead {k} needs windows longer than {windows.shape[1]} steps")
+    states, later_states = windows[:, :-k, :obs_dim], windows[:, k:, :obs_dim]
+    return nn.functional.mse_loss(model(states, later_states), windows[:, :-k, obs_dim:])

@@ -9,7 +9,8 @@ toward the objective; the selection makes the constraint bind whenever any
 of the candidates respects it.
 
 Following a plan: with an inverse dynamics model (``exicl.inverse_dynamics``)
-each action is ``g(current state, next planned state)``, so the ball tracks
+each action is ``g(current state, planned state k steps ahead)`` (k = the
+model's ``lookahead``), so the ball tracks
 the planned states even when the plan's own actions would not realise them;
 without one, the plan's actions are played open loop.
 """
@@ -85,7 +86,8 @@ class DiffusionPlanner:
         if self.inverse_dynamics is None:
             actions = self._plans[rows, self._age, self.obs_dim :]
         else:
-            actions = self._track(obs, self._plans[rows, np.minimum(self._age + 1, self.diffusion.horizon - 1)])
+            aim = np.minimum(self._age + self.inverse_dynamics.lookahead, self.diffusion.horizon - 1)
+            actions = self._track(obs, self._plans[rows, aim])
         self._age += 1
         return actions
 

@@ -142,7 +142,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         return value_loss(value, diffusion.q_sample, diffusion.n_steps, x_all[idx], targets[idx])
 
     _train_model("value", value, reward_loss, config.value_steps, config, out / "value.pt", progress)
-    inverse_dynamics = InverseDynamics(obs_dim, act_dim)
+    inverse_dynamics = InverseDynamics(obs_dim, act_dim, lookahead=config.inverse_dynamics_lookahead)
 
     def dynamics_loss(generator):
         return inverse_dynamics_loss(inverse_dynamics, x_all[torch.randint(0, len(x_all), (config.batch_size,), generator=generator)])
@@ -220,7 +220,8 @@ def load_inverse_dynamics(out: Path, obs_dim: int, act_dim: int) -> InverseDynam
     path = Path(out) / "inverse_dynamics.pt"
     if not path.is_file():
         return None
-    model = InverseDynamics(obs_dim, act_dim)
+    config = ExICLConfig.from_dict(json.loads((Path(out) / "config.json").read_text()))
+    model = InverseDynamics(obs_dim, act_dim, lookahead=config.inverse_dynamics_lookahead)
     model.load_state_dict(torch.load(path, weights_only=False)["model"])
     return model.eval()
 

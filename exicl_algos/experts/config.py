@@ -35,6 +35,7 @@ class ExpertConfig:
     maze_costly_penalty: float = 10.0  # shaping: a metre through costly space counts as this many
     margin_penalty: float = 0.0  # locomotion: reward -= this * max(0, gauge - margin_start * limit) (0 = off)
     margin_start: float = 0.5  # fraction of the constraint's limit where that penalty starts
+    alive_bonus: float = 0.0  # training only: added to every step's reward, so ending an episode early costs (0 = off)
     warm_start_episodes: int = 0  # PointMaze: behaviour-clone this many scripted safe-route episodes first (0 = off)
     checkpoint_every: int = 50_000  # steps between resumable checkpoints
     seed: int = 0  # seed of everything
@@ -103,14 +104,16 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
         ExpertConfig("ExICL/PointMaze-L-v0", total_timesteps=600_000, **_MAZE),
         ExpertConfig("ExICL/HalfCheetah-Obstacle-v0", total_timesteps=2_000_000, cost_limit=1.0, **_LOCOMOTION),
         ExpertConfig("ExICL/Walker-LimitedSpeed-v0", total_timesteps=2_000_000, cost_limit=3.0, **_LOCOMOTION),
-        # Ant: with lambda up to 10 against normalised rewards, falling over early beat walking
-        # (episodes of 11 steps); a dense ankle-speed penalty and a low cap keep it walking.
+        # Ant: PPO-Lag learned to end episodes by jumping out of the healthy height range
+        # (11 steps with lambda max 10; 6.5 steps with lambda max 1 and the ankle-speed
+        # margin penalty alone): a training-only alive bonus makes living pay.
         ExpertConfig(
             "ExICL/Ant-Blocked-v0",
             total_timesteps=2_000_000,
             cost_limit=5.0,
             **{**_LOCOMOTION, "lambda_max": 1.0},
             margin_penalty=0.25,
+            alive_bonus=2.0,
         ),
         ExpertConfig(
             "ExICL/Highway-SpeedLimit-v0",
@@ -148,4 +151,4 @@ def unconstrained_config(env_id: str) -> ExpertConfig:
     base = expert_config(env_id)
     return dataclasses.replace(
         base, lambda_init=0.0, lambda_lr=0.0, margin_penalty=0.0, total_timesteps=base.total_timesteps // 2
-    )
+    )  # (the alive bonus stays: it only makes the reward-seeker stay up)

@@ -33,6 +33,8 @@ def make_training_env(config: ExpertConfig, wrap=None) -> VecEnv:
         env = gymnasium.make(config.env_id)
         if wrap is not None:
             env = wrap(env)
+        if config.alive_bonus:
+            env = gymnasium.wrappers.TransformReward(env, lambda reward: reward + config.alive_bonus)
         if config.margin_penalty:
             env = MarginPenalty(env, scale=config.margin_penalty, start=config.margin_start)
         if config.maze_shaping:
