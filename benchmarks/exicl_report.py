@@ -1,19 +1,22 @@
 """Report finished ExICL runs: training figures from run.json, planner figures from a fresh evaluation.
 
     python benchmarks/exicl_report.py --run runs/exicl-umaze-quick-s0 --episodes 100 \
-        --out results/exicl_pointmaze.md
+        --out results/exicl_pointmaze.md [--per-member]
+
+``--per-member`` also runs the planner under every accepted member of the set
+(same episodes), not only the largest-delta one that ``exicl evaluate`` uses.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 
 import torch
 
+from exicl_algos.atomic import write_text
 from exicl_algos.exicl.evaluate import evaluate_run
 
 
@@ -23,13 +26,15 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--per-member", action="store_true", help="evaluate the planner under every accepted member")
     args = parser.parse_args()
     torch.set_num_threads(2)
     runs_flag = " ".join(f"--run {r}" for r in args.run)
     lines = [
         "# ExICL runs",
         "",
-        f"Command: `python benchmarks/exicl_report.py {runs_flag} --episodes {args.episodes} --seed {args.seed} --out {args.out}`",
+        f"Command: `python benchmarks/exicl_report.py {runs_flag} --episodes {args.episodes} --seed {args.seed} "
+        f"--out {args.out}{' --per-member' if args.per_member else ''}`",
         "",
         "Training figures come from each run's `run.json` (written by `exicl train`); planner figures from",
         f"`exicl evaluate` semantics: {args.episodes} batched episodes, seeds {args.seed}..{args.seed + args.episodes - 1},",
@@ -62,20 +67,29 @@ def main() -> None:
         details.append(f"{run['state_action_pairs']} state-action pairs, {run['training_windows']} training windows "
                        f"({run['expert_windows']} expert), {run['held_out_pairs']} held-out labelled pairs for the AUC.")
         details.append("")
-        details.append("| member | delta | accepted | iterations | lambda | match rate | divergence | plan cost | expert cost | sparsity | AUC | wall-clock |")
-        details.append("|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+        planner_head = " planner feasible reward | planner cost | planner violation rate |" if args.per_member else ""
+        details.append(
+            "| member | delta | accepted | iterations | lambda | match rate | divergence | plan cost | expert cost "
+            f"| sparsity | AUC | wall-clock |{planner_head}"
+        )
+        details.append("|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|" * 3 if args.per_member else ""))
         for m in members:
             v = m["verdict"]
+            planner_cells = ""
+            if args.per_member:
+                if m["accepted"]:
+                    r = evaluate_run(run_dir, args.episodes, args.seed, select=m["index"])
+                    planner_cells = f" {r['feasible_reward_mean']:.2f} | {r['cost_mean']:.2f} | {r['violation_rate']:.2f} |"
+                else:
+                    planner_cells = " – | – | – |"
             details.append(
                 f"| {m['index']} | {m['delta']} | {m['accepted']} | {m['iterations']} | {m['lagrange_multiplier']:.2f} "
                 f"| {v['match_rate']:.3f} | {v['divergence']:.3f} | {v['plan_cost']:.3f} | {v['expert_cost']:.3f} "
-                f"| {m['sparsity']:.3f} | {'–' if m['auc'] is None else format(m['auc'], '.3f')} | {m['extra'].get('wall_clock_s', 0)} s |"
+                f"| {m['sparsity']:.4f} | {'–' if m['auc'] is None else format(m['auc'], '.3f')} "
+                f"| {m['extra'].get('wall_clock_s', 0)} s |{planner_cells}"
             )
         details.append("")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(f".{args.out.name}.tmp")
-    tmp.write_text("\n".join(lines + [""] + details))
-    os.replace(tmp, args.out)
+    write_text(args.out, "\n".join(lines + [""] + details))
     print(f"wrote {args.out}")
 
 

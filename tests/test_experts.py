@@ -128,3 +128,30 @@ def test_warm_start_clones_the_scripted_route(tmp_path):
     cold = evaluate_policy(ENV_ID, ExpertPolicy(tmp_path / "cold"), 5, seed=100)
     assert warm["success_rate"] == 1.0 and warm["violation_rate"] == 0.0
     assert cold["success_rate"] < 1.0
+
+
+def test_margin_penalty_subtracts_the_gauge_excess_and_leaves_the_cost_alone():
+    import gymnasium
+
+    import exicl_envs  # noqa: F401
+    from exicl_algos.experts.margin_penalty import MarginPenalty
+
+    plain, wrapped = gymnasium.make("ExICL/Ant-Blocked-v0"), MarginPenalty(gymnasium.make("ExICL/Ant-Blocked-v0"), 0.25)
+    plain.reset(seed=3)
+    wrapped.reset(seed=3)
+    rng = np.random.default_rng(0)
+    penalised = 0
+    for _ in range(30):
+        action = rng.uniform(-1, 1, 8)
+        _, reward, _, _, info = plain.step(action)
+        _, shaped, terminated, truncated, shaped_info = wrapped.step(action)
+        gauge, limit, _ = wrapped.unwrapped.gauge()
+        assert shaped == pytest.approx(reward - 0.25 * max(0.0, gauge - 0.5 * limit))
+        assert shaped_info["cost"] == info["cost"]
+        penalised += shaped < reward
+        if terminated or truncated:
+            break
+    assert penalised > 0
+    with pytest.raises(ValueError, match="gauge"):
+        MarginPenalty(gymnasium.make("ExICL/HalfCheetah-Obstacle-v0"), 0.25)
+    assert unconstrained_config("ExICL/Ant-Blocked-v0").margin_penalty == 0.0
