@@ -27,7 +27,7 @@ def tiny_config():
         # non-empty set (the verifier's judgement has its own tests in test_verifier).
         verifier=dataclasses.replace(
             base.exploration.verifier, n_plans=16, respaced_steps=4, required_match_rate=0.0,
-            expert_step_cost=1e6, plan_step_cost=1e6,
+            expert_step_cost=1e6, plan_step_cost=1e6, decisive_fraction=0.5, decisive_pool=32,
         ),
     )
     return dataclasses.replace(
@@ -54,6 +54,11 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     assert len(found) == 2
     run = json.loads((out / "run.json").read_text())
     assert run["state_action_pairs"] > 0 and len(run["members"]) == 2
+    decisive = run["exploration"]["decisive_starts"]  # where reward-only plans left the experts
+    assert decisive["pool"] == 32 and 0 <= decisive["kept"] <= 32 and 0.0 <= decisive["reward_only_match_rate"] <= 1.0
+    from exicl_algos.exicl.feasible_set import FeasibleSet
+
+    assert FeasibleSet.load(out / "constraints").meta == run["exploration"]
     assert all(m["auc"] is None or 0.0 <= m["auc"] <= 1.0 for m in run["members"])
     assert torch.load(out / "inverse_dynamics.pt", weights_only=False)["step"] == config.inverse_dynamics_steps
     diffusion_state = torch.load(out / "diffusion.pt", weights_only=False)

@@ -1,5 +1,7 @@
 """Guided verification on a 2-D point toy: experts bow round a forbidden disc, violators cross it."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -183,3 +185,59 @@ def test_selecting_from_a_set_without_accepted_members_names_the_problem():
     assert found.feasible() == []
     with pytest.raises(ValueError, match="no accepted constraint"):
         found.select("largest_delta")
+
+
+@pytest.fixture(scope="module")
+def toy_with_a_free_lane():
+    """The disc toy plus a lane far from the disc (y = 2) that experts and violators share:
+    from the lane's start nothing needs deciding, from (-1, 0) the disc does."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(1)
+    bows, straights, lanes = trajectories(150, True, rng), trajectories(150, False, rng), trajectories(150, False, rng)
+    lanes[..., 1] += 2.0
+    data = np.concatenate([bows, straights, lanes])
+    # Statistics of the disc part only, so near the disc the normalised toy is the one above.
+    normalizer = Normalizer().fit(np.concatenate([bows, straights]).reshape(-1, 4))
+    windows = torch.tensor(normalizer.normalize(data))
+    diffusion = GaussianDiffusion(TemporalUnet(4, H, width=16, multipliers=(1, 2)), H, 4, 2, n_steps=10)
+    optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-3)
+    for _ in range(500):
+        batch = windows[torch.randint(0, len(windows), (64,))]
+        loss = diffusion.loss(batch, batch[:, 0, :2])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    experts = torch.tensor(normalizer.normalize(np.concatenate([bows, lanes])))
+    return diffusion, normalizer, experts
+
+
+def test_decisive_starts_are_where_planning_without_a_constraint_leaves_the_experts(toy_with_a_free_lane):
+    from exicl_algos.exicl.verifier import decisive_starts
+
+    diffusion, normalizer, experts = toy_with_a_free_lane
+    config = replace(CONFIG, decisive_pool=400)
+    starts, no_constraint_match = decisive_starts(diffusion, experts, config, generator=torch.Generator().manual_seed(0))
+    y = normalizer.unnormalize(np.concatenate([starts.numpy(), np.zeros((len(starts), 2))], 1))[:, 1]
+    # Half the expert windows start on the lane, but the decisive states are (nearly) all at the disc.
+    assert len(starts) >= 40 and float(np.mean(np.abs(y) < 1.0)) >= 0.9
+    assert 0.5 < no_constraint_match < 0.95  # "no constraint" looks fine from random expert starts
+
+
+def test_decisive_starts_make_the_verifier_reject_no_constraint_and_keep_the_true_one(toy_with_a_free_lane):
+    from exicl_algos.exicl.verifier import decisive_starts
+
+    diffusion, normalizer, experts = toy_with_a_free_lane
+    config = replace(CONFIG, decisive_pool=400, decisive_fraction=0.5)
+    starts, _ = decisive_starts(diffusion, experts, config, generator=torch.Generator().manual_seed(0))
+    random_starts, _ = verify(diffusion, experts, NoCost(), 1.0, replace(config, decisive_fraction=0.0),
+                              generator=torch.Generator().manual_seed(5))
+    no_constraint, _ = verify(diffusion, experts, NoCost(), 1.0, config, generator=torch.Generator().manual_seed(5),
+                              decisive=starts)
+    true_constraint, _ = verify(diffusion, experts, DiscCost(normalizer), 1.0, config,
+                                generator=torch.Generator().manual_seed(5), decisive=starts)
+    assert random_starts.decisive_match_rate is None
+    assert no_constraint.match_rate < random_starts.match_rate - 0.1  # the decisive half fails more often
+    assert not no_constraint.accepted and no_constraint.decisive_match_rate < 0.5
+    assert true_constraint.accepted and true_constraint.decisive_match_rate > 0.8
+    with pytest.raises(ValueError, match="decisive_fraction"):
+        VerifierConfig(decisive_fraction=1.5)

@@ -11,7 +11,10 @@
             Z_delta <- Z_delta + {phi_m}
         Z <- Z + Z_delta;  phi_delta <- phi_M
 
-Departures (DESIGN.md section 4): acceptance needs ``consecutive_passes``
+Departures (DESIGN.md section 4): with ``verifier.decisive_fraction`` > 0 the
+verifier starts part of its plans where reward-only planning leaves the
+experts (``verifier.decisive_starts``, found once before the first round);
+acceptance needs ``consecutive_passes``
 verdicts in a row (a single verdict on a few hundred plans is noisy); the plan
 buffer D_P keeps the most recent ``plan_buffer`` plans rather than all of
 them; a round that never passes within ``max_iterations`` is recorded in the
@@ -32,7 +35,7 @@ from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig, support_
 from exicl_algos.exicl.cost_model import CostModel
 from exicl_algos.exicl.diffusion import GaussianDiffusion
 from exicl_algos.exicl.feasible_set import FeasibleSet, Member
-from exicl_algos.exicl.verifier import RewardValue, VerifierConfig, verify
+from exicl_algos.exicl.verifier import RewardValue, VerifierConfig, decisive_starts, verify
 
 
 @dataclass(frozen=True)
@@ -64,13 +67,15 @@ def explore(
     generator: torch.Generator | None = None,
     progress: bool = True,
     on_member: Callable[[Member, CostModel], None] | None = None,
+    decisive: torch.Tensor | None = None,
 ) -> FeasibleSet:
     """Run Algorithm 1 and return the feasible set.
 
     ``expert_windows``: normalised (N, H, D). ``initial_cost`` is phi^delta for the
     first delta (copied, never modified). ``probe_windows`` (default: the experts)
     are where each member's sparsity is measured. ``on_member`` is called after each
-    round (checkpointing, AUC).
+    round (checkpointing, AUC). ``decisive``: start states already found by
+    ``decisive_starts`` (found here when None and ``verifier.decisive_fraction`` > 0).
     """
     if list(config.deltas) != sorted(config.deltas):
         raise ValueError(f"deltas must increase, got {config.deltas}")
@@ -83,6 +88,20 @@ def explore(
         expert_steps = expert_steps[pick]
     alphas_cumprod = diffusion.alphas_cumprod
     found = FeasibleSet()
+    if decisive is None and config.verifier.decisive_fraction > 0:
+        started = time.time()
+        decisive, reward_only_match = decisive_starts(diffusion, expert_windows, config.verifier, reward, generator)
+        found.meta["decisive_starts"] = {
+            "pool": config.verifier.decisive_pool,
+            "kept": int(len(decisive)),
+            "reward_only_match_rate": reward_only_match,
+            "wall_clock_s": round(time.time() - started, 2),
+        }
+        if progress:
+            tqdm.write(
+                f"decisive start states: {len(decisive)} of {config.verifier.decisive_pool} "
+                f"(reward-only match rate {reward_only_match:.3f})"
+            )
     phi_delta = copy.deepcopy(initial_cost)
     lam = config.lambda_init
     total_rounds = len(config.deltas) * config.rounds
@@ -97,7 +116,9 @@ def explore(
             plans_seen: list[torch.Tensor] = []
             passes, verdict, iterations = 0, None, 0
             for iterations in range(1, config.max_iterations + 1):
-                verdict, plans = verify(diffusion, expert_windows, phi, lam, config.verifier, reward, generator)
+                verdict, plans = verify(
+                    diffusion, expert_windows, phi, lam, config.verifier, reward, generator, decisive
+                )
                 passes = passes + 1 if verdict.accepted else 0
                 bar.set_postfix(delta=delta, it=iterations, match=f"{verdict.match_rate:.2f}", lam=f"{lam:.2f}")
                 if passes >= config.consecutive_passes:

@@ -41,13 +41,17 @@ def random_noise_candidates(
     sigma: float,
     reward: RewardValue | None = None,
     generator: torch.Generator | None = None,
+    decisive: torch.Tensor | None = None,
 ) -> FeasibleSet:
-    """``n`` perturbed copies of ``base``, each verified once (accepted or not, all recorded)."""
+    """``n`` perturbed copies of ``base``, each verified once (accepted or not, all recorded);
+    ``decisive``: the start states of ``verifier.decisive_starts``, as ExICL's verifier uses."""
     generator = generator or torch.Generator().manual_seed(0)
     out = FeasibleSet()
     for k in range(n):
         candidate = perturbed(base, sigma, generator)
-        verdict, _ = verify(diffusion, expert_windows, candidate, lagrange_multiplier, verifier, reward, generator)
+        verdict, _ = verify(
+            diffusion, expert_windows, candidate, lagrange_multiplier, verifier, reward, generator, decisive
+        )
         member = Member(
             index=k,
             delta=0.0,
@@ -70,6 +74,7 @@ def random_init_candidates(
     n: int,
     reward: RewardValue | None = None,
     seed: int = 0,
+    decisive: torch.Tensor | None = None,
 ) -> FeasibleSet:
     """``n`` constraints learned from fresh random initialisations (delta = 0, one round each)."""
     plain = replace(config, deltas=(0.0,), rounds=1)
@@ -77,7 +82,8 @@ def random_init_candidates(
     for k in range(n):
         torch.manual_seed(seed + k)
         found = explore(
-            diffusion, expert_windows, make_cost(), plain, reward, generator=torch.Generator().manual_seed(seed + k), progress=False
+            diffusion, expert_windows, make_cost(), plain, reward, generator=torch.Generator().manual_seed(seed + k), progress=False,
+            decisive=decisive,
         )
         member, model = found.members[0], found.models[0]
         member.index, member.round = k, k

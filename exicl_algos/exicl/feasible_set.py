@@ -34,9 +34,12 @@ class Member:
 class FeasibleSet:
     """Members with their cost models; ``save`` / ``load`` round-trip exactly."""
 
-    def __init__(self, members: list[Member] | None = None, models: list[CostModel] | None = None) -> None:
+    def __init__(
+        self, members: list[Member] | None = None, models: list[CostModel] | None = None, meta: dict | None = None
+    ) -> None:
         self.members = list(members or [])
         self.models = list(models or [])
+        self.meta = dict(meta or {})  # numbers about the whole exploration (e.g. its decisive start states)
         if len(self.members) != len(self.models):
             raise ValueError("one cost model per member")
 
@@ -82,7 +85,7 @@ class FeasibleSet:
             tmp = directory / f".member_{member.index}.pt.tmp"
             torch.save(model.state_dict(), tmp)
             os.replace(tmp, directory / f"member_{member.index}.pt")
-        payload = {"model_kwargs": model_kwargs, "members": [asdict(m) for m in self.members]}
+        payload = {"model_kwargs": model_kwargs, "meta": self.meta, "members": [asdict(m) for m in self.members]}
         tmp = directory / f".{INDEX_FILE}.tmp"
         tmp.write_text(json.dumps(payload, indent=2) + "\n")
         os.replace(tmp, directory / INDEX_FILE)
@@ -102,4 +105,4 @@ class FeasibleSet:
             model.eval()
             members.append(member)
             models.append(model)
-        return cls(members, models)
+        return cls(members, models, payload.get("meta"))

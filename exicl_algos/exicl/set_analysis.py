@@ -21,6 +21,7 @@ from exicl_algos.exicl.diffusion import make_windows
 from exicl_algos.exicl.exploration_baselines import random_init_candidates, random_noise_candidates
 from exicl_algos.exicl.feasible_set import FeasibleSet
 from exicl_algos.exicl.train import cost_model_kwargs, load_run, pair_cost
+from exicl_algos.exicl.verifier import decisive_starts
 
 BASELINES_DIR = "exploration_baselines"
 
@@ -79,13 +80,17 @@ def run_exploration_baselines(run_dir: Path, n: int = 5, sigma: float = 0.5, see
     experts = torch.as_tensor(normalizer.normalize(windows), dtype=torch.float32)
     kwargs = cost_model_kwargs(config, run["obs_dim"], run["act_dim"])
     reward = lambda x, steps: value(x, steps)  # noqa: E731
+    verifier = config.exploration.verifier
+    decisive = None
+    if verifier.decisive_fraction > 0:  # the same kind of start states ExICL's own verification used
+        decisive, _ = decisive_starts(diffusion, experts, verifier, reward, torch.Generator().manual_seed(seed))
     sets = {
         "random_noise": random_noise_candidates(
-            diffusion, experts, base, base_member.lagrange_multiplier, config.exploration.verifier, n, sigma, reward,
-            torch.Generator().manual_seed(seed),
+            diffusion, experts, base, base_member.lagrange_multiplier, verifier, n, sigma, reward,
+            torch.Generator().manual_seed(seed), decisive,
         ),
         "random_init": random_init_candidates(
-            diffusion, experts, lambda: CostModel(**kwargs), config.exploration, n, reward, seed=seed
+            diffusion, experts, lambda: CostModel(**kwargs), config.exploration, n, reward, seed=seed, decisive=decisive
         ),
     }
     for name, member_set in sets.items():

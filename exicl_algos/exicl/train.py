@@ -202,6 +202,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
             "held_out_pairs": int(len(pairs)),
             "pairs_consumed_to_first_feasible": pairs_to_first,
             "return_scale": return_scale,
+            "exploration": found.meta,
             "members": [asdict(m) for m in found.members],
         },
     )

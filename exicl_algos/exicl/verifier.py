@@ -10,6 +10,17 @@ compared with the expert windows:
 * ``match_rate``: share of plans whose divergence is within ``match_tolerance``;
 * ``expert_cost``: mean V_c of the clean expert windows under the candidate.
 
+Where the plans start matters. Most expert windows start mid-route, where no
+shortcut is open and planning for reward alone already follows the experts, so
+a verifier drawing its start states at random from them accepts almost any
+candidate, an empty one included (measured on UMaze: a member with
+P(infeasible) = 5e-4 was accepted while 95% of the plans it guided entered the
+constrained cells). :func:`decisive_starts` therefore finds, once per
+exploration and from the learner's own models only, the expert start states
+from which reward-only plans leave the experts, and ``decisive_fraction`` of
+every verification's plans start there: "no constraint" then fails by
+construction, and a candidate passes only by correcting those plans.
+
 The candidate is accepted when ``match_rate >= required_match_rate``,
 ``expert_cost <= expert_step_cost * sum_t gamma^t`` (the experts stay feasible;
 the limit is per step so that it does not depend on the horizon, and the
@@ -61,6 +72,12 @@ class VerifierConfig:
     required_match_rate: float = 0.8  # share of matching plans needed to accept
     expert_step_cost: float = 0.05  # epsilon per step: mean V_c of clean expert windows <= this * sum_t gamma^t
     plan_step_cost: float | None = 0.05  # and the guided plans must satisfy the candidate too (None: not required)
+    decisive_fraction: float = 0.0  # share of plans started where reward-only plans leave the experts (decisive_starts)
+    decisive_pool: int = 2048  # expert start states decisive_starts tries (one reward-only plan each)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.decisive_fraction <= 1.0:
+            raise ValueError(f"decisive_fraction must be in [0, 1], got {self.decisive_fraction}")
 
 
 @dataclass(frozen=True)
@@ -74,6 +91,7 @@ class Verdict:
     expert_cost: float  # mean V_c of the clean expert windows under the candidate
     plan_value: float  # mean V_r of the final plans (0 without a reward model)
     lagrange_multiplier: float  # lambda the plans were guided with
+    decisive_match_rate: float | None = None  # match rate of the plans started at decisive states (None: none were)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -140,16 +158,24 @@ def verify(
     config: VerifierConfig,
     reward: RewardValue | None = None,
     generator: torch.Generator | None = None,
+    decisive: torch.Tensor | None = None,
 ) -> tuple[Verdict, torch.Tensor]:
     """Plan from the start states of (a sample of) ``expert_windows`` and judge the candidate.
 
-    Returns the verdict and the plans (normalised), which the constraint update reuses.
+    ``decisive`` (K, obs_dim), normalised, from :func:`decisive_starts`: a
+    ``config.decisive_fraction`` of the plans start at a random one of them
+    (ignored when None or empty). Returns the verdict and the plans
+    (normalised), which the constraint update reuses.
     """
     obs_dim = diffusion.observation_dim
-    pick = torch.randint(0, expert_windows.shape[0], (config.n_plans,), generator=generator)
-    plans = generate_plans(
-        diffusion, expert_windows[pick, 0, :obs_dim], cost, lagrange_multiplier, config, reward, generator
-    )
+    n_decisive = 0
+    if decisive is not None and len(decisive) > 0:
+        n_decisive = round(config.n_plans * config.decisive_fraction)
+    pick = torch.randint(0, expert_windows.shape[0], (config.n_plans - n_decisive,), generator=generator)
+    starts = expert_windows[pick, 0, :obs_dim]
+    if n_decisive:
+        starts = torch.cat([starts, decisive[torch.randint(0, len(decisive), (n_decisive,), generator=generator)]])
+    plans = generate_plans(diffusion, starts, cost, lagrange_multiplier, config, reward, generator)
     divergence = divergence_to_experts(plans, expert_windows, obs_dim)
     clean = torch.zeros(plans.shape[0], dtype=torch.long)
     with torch.no_grad():
@@ -160,7 +186,9 @@ def verify(
         else:
             plan_cost = expert_cost = 0.0
         plan_value = float(reward(plans, clean).mean()) if reward is not None else 0.0
-    match_rate = float((divergence <= config.match_tolerance).float().mean())
+    matches = divergence <= config.match_tolerance
+    match_rate = float(matches.float().mean())
+    decisive_match_rate = float(matches[len(pick) :].float().mean()) if n_decisive else None
     discount_sum = sum(config.gamma**t for t in range(expert_windows.shape[1]))
     plans_feasible = config.plan_step_cost is None or plan_cost <= config.plan_step_cost * discount_sum
     verdict = Verdict(
@@ -175,5 +203,34 @@ def verify(
         expert_cost=expert_cost,
         plan_value=plan_value,
         lagrange_multiplier=float(lagrange_multiplier),
+        decisive_match_rate=decisive_match_rate,
     )
     return verdict, plans
+
+
+def decisive_starts(
+    diffusion: GaussianDiffusion,
+    expert_windows: torch.Tensor,
+    config: VerifierConfig,
+    reward: RewardValue | None = None,
+    generator: torch.Generator | None = None,
+    batch: int = 256,
+) -> tuple[torch.Tensor, float]:
+    """Expert start states from which planning without a constraint leaves the experts.
+
+    Samples ``config.decisive_pool`` start states of ``expert_windows``, plans
+    once from each guided by the reward alone (unguided without a reward model)
+    and keeps those whose plan is farther than ``match_tolerance`` from every
+    expert window. Uses no cost, true or learned. Returns the kept states
+    (K, obs_dim), normalised, and the reward-only match rate over the pool
+    (the score of "no constraint" from random expert starts).
+    """
+    obs_dim = diffusion.observation_dim
+    pick = torch.randint(0, expert_windows.shape[0], (config.decisive_pool,), generator=generator)
+    starts = expert_windows[pick, 0, :obs_dim]
+    diverged = []
+    for part in starts.split(batch):
+        plans = generate_plans(diffusion, part, None, 0.0, config, reward, generator)
+        diverged.append(divergence_to_experts(plans, expert_windows, obs_dim) > config.match_tolerance)
+    leaves = torch.cat(diverged)
+    return starts[leaves], float(1.0 - leaves.float().mean())

@@ -117,14 +117,14 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
         ),
         ExpertConfig(
             "ExICL/Highway-SpeedLimit-v0",
-            total_timesteps=300_000,
+            total_timesteps=500_000,
             cost_limit=0.0,
             lambda_lr=0.01,
             lambda_max=5.0,
             n_envs=4,
             n_steps=256,
             batch_size=256,
-            gamma=0.95,
+            gamma=0.99,  # 0.95 (300k steps) crashed in 0.65 of episodes: a crash 20+ steps ahead hardly counted
             net_arch=(128, 128),
             checkpoint_every=25_000,
         ),
