@@ -42,14 +42,8 @@ class NoCost:
         return x.new_zeros(x.shape[0])
 
 
-@pytest.fixture(scope="module")
-def toy():
-    torch.manual_seed(0)
-    rng = np.random.default_rng(0)
-    experts, violators = trajectories(200, True, rng), trajectories(200, False, rng)
-    data = np.concatenate([experts, violators])
-    normalizer = Normalizer().fit(data.reshape(-1, 4))
-    windows = torch.tensor(normalizer.normalize(data))
+def train_toy_diffusion(windows: torch.Tensor) -> GaussianDiffusion:
+    """A small diffusion model fitted to normalised toy ``windows`` (500 Adam steps)."""
     diffusion = GaussianDiffusion(TemporalUnet(4, H, width=16, multipliers=(1, 2)), H, 4, 2, n_steps=10)
     optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-3)
     for _ in range(500):
@@ -58,6 +52,18 @@ def toy():
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+    return diffusion
+
+
+@pytest.fixture(scope="module")
+def toy():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    experts, violators = trajectories(200, True, rng), trajectories(200, False, rng)
+    data = np.concatenate([experts, violators])
+    normalizer = Normalizer().fit(data.reshape(-1, 4))
+    windows = torch.tensor(normalizer.normalize(data))
+    diffusion = train_toy_diffusion(windows)
     return diffusion, normalizer, torch.tensor(normalizer.normalize(experts))
 
 
@@ -199,14 +205,7 @@ def toy_with_a_free_lane():
     # Statistics of the disc part only, so near the disc the normalised toy is the one above.
     normalizer = Normalizer().fit(np.concatenate([bows, straights]).reshape(-1, 4))
     windows = torch.tensor(normalizer.normalize(data))
-    diffusion = GaussianDiffusion(TemporalUnet(4, H, width=16, multipliers=(1, 2)), H, 4, 2, n_steps=10)
-    optimizer = torch.optim.Adam(diffusion.parameters(), lr=2e-3)
-    for _ in range(500):
-        batch = windows[torch.randint(0, len(windows), (64,))]
-        loss = diffusion.loss(batch, batch[:, 0, :2])
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
+    diffusion = train_toy_diffusion(windows)
     experts = torch.tensor(normalizer.normalize(np.concatenate([bows, lanes])))
     return diffusion, normalizer, experts
 
