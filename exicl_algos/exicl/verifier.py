@@ -20,6 +20,12 @@ exploration and from the learner's own models only, the expert start states
 from which reward-only plans leave the experts, and ``decisive_fraction`` of
 every verification's plans start there: "no constraint" then fails by
 construction, and a candidate passes only by correcting those plans.
+Measured on UMaze (quick, seed 0; ``results/verifier_decisive/``): 159 of 2048
+starts were decisive (reward-only plans matched from the other 92%); with
+``decisive_fraction`` 0.5 the delta = 0.05 member went from AUC 0.23 and a
+planner violating in every episode to AUC 0.85 and no violation in 20, at the
+price of more loops (10 against 2) and a larger lambda (48 against 1.9).
+It is off in the shipped profiles until it has been measured on every maze.
 
 The candidate is accepted when ``match_rate >= required_match_rate``,
 ``expert_cost <= expert_step_cost * sum_t gamma^t`` (the experts stay feasible;

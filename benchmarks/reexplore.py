@@ -1,0 +1,80 @@
+"""Re-run only the exploration (Algorithm 1) of a finished ExICL run with changed settings.
+
+The trained models (normaliser, diffusion, reward value, inverse dynamics) are
+copied from ``--run`` into ``--out``; ``run_exicl`` then resumes past their
+training and explores again under the overridden exploration / verifier fields::
+
+    python benchmarks/reexplore.py --run runs/dev/umaze --out runs/dev/umaze_decisive \
+        --verifier decisive_fraction=0.5 --exploration 'deltas=[0.0, 0.05]' --threads 1
+
+Values are JSON (``0.5``, ``[0.0, 0.05]``, ``null``). Score the result with
+``benchmarks/exicl_report.py --run OUT --per-member``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from dataclasses import fields, replace
+from pathlib import Path
+
+import torch
+
+from exicl_algos.exicl.config import ExICLConfig
+from exicl_algos.exicl.exploration import ExplorationConfig
+from exicl_algos.exicl.train import run_exicl
+from exicl_algos.exicl.verifier import VerifierConfig
+
+TRAINED_FILES = ("config.json", "normalizer.json", "diffusion.pt", "value.pt", "inverse_dynamics.pt")
+
+
+def parse_overrides(pairs: list[str], target: type) -> dict:
+    """``["name=json", ...]`` -> ``{name: value}``, refusing names ``target`` does not have."""
+    known = {f.name for f in fields(target)}
+    out = {}
+    for pair in pairs:
+        name, sep, raw = pair.partition("=")
+        if not sep or name not in known:
+            raise SystemExit(f"{pair!r}: expected NAME=VALUE with NAME one of {sorted(known)}")
+        value = json.loads(raw)
+        out[name] = tuple(value) if isinstance(value, list) else value
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", type=Path, required=True, help="finished ExICL run whose models are reused")
+    parser.add_argument("--out", type=Path, required=True, help="new run directory (must not exist)")
+    parser.add_argument("--verifier", nargs="*", default=[], help="VerifierConfig overrides NAME=JSON")
+    parser.add_argument("--exploration", nargs="*", default=[], help="ExplorationConfig overrides NAME=JSON")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    missing = [f for f in TRAINED_FILES if not (args.run / f).is_file()]
+    if missing:
+        raise SystemExit(f"{args.run} lacks {', '.join(missing)}: train it with `exicl train` first")
+    if args.out.exists():
+        raise SystemExit(f"{args.out} exists; choose a new --out")
+    config = ExICLConfig.from_dict(json.loads((args.run / "config.json").read_text()))
+    verifier = replace(config.exploration.verifier, **parse_overrides(args.verifier, VerifierConfig))
+    exploration = replace(
+        config.exploration, verifier=verifier, **parse_overrides(args.exploration, ExplorationConfig)
+    )
+    args.out.mkdir(parents=True)
+    for name in TRAINED_FILES:
+        shutil.copy(args.run / name, args.out / name)
+    run_exicl(replace(config, exploration=exploration), args.out, progress=True)
+    run = json.loads((args.out / "run.json").read_text())
+    print(json.dumps(run.get("exploration", {})))
+    for m in run["members"]:
+        v = m["verdict"]
+        print(
+            f"delta {m['delta']}: accepted {m['accepted']} after {m['iterations']} loops, lambda "
+            f"{m['lagrange_multiplier']:.2f}, match {v['match_rate']:.3f}, decisive match "
+            f"{v.get('decisive_match_rate')}, sparsity {m['sparsity']:.4f}, AUC {m['auc']}"
+        )
+
+
+if __name__ == "__main__":
+    main()
