@@ -18,6 +18,7 @@ import torch
 
 from exicl_algos.atomic import write_text
 from exicl_algos.exicl.evaluate import evaluate_run
+from exicl_algos.exicl.feasible_set import FeasibleSet
 
 
 def main() -> None:
@@ -47,8 +48,10 @@ def main() -> None:
     for run_dir in args.run:
         run = json.loads((run_dir / "run.json").read_text())
         started = time.time()
+        result, largest_delta = None, None
         try:
-            result = evaluate_run(run_dir, args.episodes, args.seed)
+            largest_delta = FeasibleSet.load(run_dir / "constraints").select("largest_delta")[0].index
+            result = evaluate_run(run_dir, args.episodes, args.seed, select=largest_delta)
             planner = (
                 f"{result['feasible_reward_mean']:.2f} ± {result['feasible_reward_std']:.2f} | "
                 f"{result['cost_mean']:.2f} ± {result['cost_std']:.2f} | {result['violation_rate']:.2f} | "
@@ -78,7 +81,8 @@ def main() -> None:
             planner_cells = ""
             if args.per_member:
                 if m["accepted"]:
-                    r = evaluate_run(run_dir, args.episodes, args.seed, select=m["index"])
+                    # The largest-delta member was scored above, on the same episodes.
+                    r = result if m["index"] == largest_delta else evaluate_run(run_dir, args.episodes, args.seed, select=m["index"])
                     planner_cells = f" {r['feasible_reward_mean']:.2f} | {r['cost_mean']:.2f} | {r['violation_rate']:.2f} |"
                 else:
                     planner_cells = " – | – | – |"
