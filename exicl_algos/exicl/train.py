@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +83,56 @@ def pair_cost(model: CostModel, normalizer: Normalizer, infeasibility: bool = Fa
     return cost
 
 
+@dataclass(frozen=True)
+class TrainingWindows:
+    """The raw windows every ExICL model trains on (held-out experts excluded)."""
+
+    windows: np.ndarray  # (N, H, obs_dim + act_dim) raw transitions
+    starts: np.ndarray  # (N, 2): (trajectory, t) of each window's first step
+    returns: np.ndarray  # (N,) discounted return-to-go at each window's start
+    is_expert: np.ndarray  # (N,) bool: the window comes from a training expert trajectory
+    state_action_pairs: int  # (s, a) pairs in the training trajectories
+    obs_dim: int
+    act_dim: int
+
+
+def training_windows(config: ExICLConfig) -> TrainingWindows:
+    """Windows of the training trajectories: experts (minus the held-out split), then the rest."""
+    data = load_offline_data(config.env_id)  # no costs: ICL never sees them
+    obs_dim, act_dim = data.expert[0].observations.shape[1], data.expert[0].actions.shape[1]
+    train_expert_idx, _ = held_out_split(len(data.expert), config.held_out_fraction, config.seed)
+    trajectories = [data.expert[i] for i in train_expert_idx] + data.non_expert
+    windows, starts = make_windows(
+        [t.observations for t in trajectories],
+        [t.actions for t in trajectories],
+        config.diffusion.horizon,
+        pad_end=config.pad_episode_ends,
+    )
+    returns = window_returns([t.rewards for t in trajectories], starts, config.gamma)
+    if len(windows) > config.max_windows:
+        keep = np.sort(np.random.default_rng(config.seed).choice(len(windows), config.max_windows, replace=False))
+        windows, starts, returns = windows[keep], starts[keep], returns[keep]
+    pairs = int(sum(len(t) for t in trajectories))
+    return TrainingWindows(windows, starts, returns, starts[:, 0] < len(train_expert_idx), pairs, obs_dim, act_dim)
+
+
+def train_inverse_dynamics(
+    config: ExICLConfig, x_all: torch.Tensor, obs_dim: int, act_dim: int, path: Path, progress: bool = True
+) -> InverseDynamics:
+    """The planner's a = g(s_t, s_{t+k}) (k = ``config.inverse_dynamics_lookahead``) on
+    normalised windows ``x_all``, checkpointed to ``path`` (resumable)."""
+    inverse_dynamics = InverseDynamics(obs_dim, act_dim, lookahead=config.inverse_dynamics_lookahead)
+
+    def dynamics_loss(generator):
+        batch = x_all[torch.randint(0, len(x_all), (config.batch_size,), generator=generator)]
+        return inverse_dynamics_loss(inverse_dynamics, batch)
+
+    _train_model(
+        "inverse dynamics", inverse_dynamics, dynamics_loss, config.inverse_dynamics_steps, config, path, progress
+    )
+    return inverse_dynamics.eval()
+
+
 def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> FeasibleSet:
     """Train everything ExICL needs and explore; rerun with the same ``out`` to resume."""
     out = Path(out)
@@ -103,19 +153,9 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
     torch.manual_seed(config.seed)
     started = time.time()
 
-    data = load_offline_data(config.env_id)  # no costs: ICL never sees them
-    obs_dim, act_dim = data.expert[0].observations.shape[1], data.expert[0].actions.shape[1]
-    train_expert_idx, _ = held_out_split(len(data.expert), config.held_out_fraction, config.seed)
-    trajectories = [data.expert[i] for i in train_expert_idx] + data.non_expert
-    H = config.diffusion.horizon
-    windows, starts = make_windows(
-        [t.observations for t in trajectories], [t.actions for t in trajectories], H, pad_end=config.pad_episode_ends
-    )
-    returns = window_returns([t.rewards for t in trajectories], starts, config.gamma)
-    if len(windows) > config.max_windows:
-        keep = np.sort(np.random.default_rng(config.seed).choice(len(windows), config.max_windows, replace=False))
-        windows, starts, returns = windows[keep], starts[keep], returns[keep]
-    is_expert = starts[:, 0] < len(train_expert_idx)
+    data = training_windows(config)
+    windows, starts, returns, is_expert = data.windows, data.starts, data.returns, data.is_expert
+    obs_dim, act_dim, H = data.obs_dim, data.act_dim, config.diffusion.horizon
 
     normalizer_path = out / "normalizer.json"
     if normalizer_path.is_file():
@@ -142,15 +182,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         return value_loss(value, diffusion.q_sample, diffusion.n_steps, x_all[idx], targets[idx])
 
     _train_model("value", value, reward_loss, config.value_steps, config, out / "value.pt", progress)
-    inverse_dynamics = InverseDynamics(obs_dim, act_dim, lookahead=config.inverse_dynamics_lookahead)
-
-    def dynamics_loss(generator):
-        return inverse_dynamics_loss(inverse_dynamics, x_all[torch.randint(0, len(x_all), (config.batch_size,), generator=generator)])
-
-    _train_model(
-        "inverse dynamics", inverse_dynamics, dynamics_loss, config.inverse_dynamics_steps, config,
-        out / "inverse_dynamics.pt", progress,
-    )
+    train_inverse_dynamics(config, x_all, obs_dim, act_dim, out / "inverse_dynamics.pt", progress)
     diffusion.eval()
     value.eval()
 
@@ -198,7 +230,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
             "wall_clock_s": round(time.time() - started, 1),
             "training_windows": int(len(windows)),
             "expert_windows": int(is_expert.sum()),
-            "state_action_pairs": int(sum(len(t) for t in trajectories)),
+            "state_action_pairs": data.state_action_pairs,
             "held_out_pairs": int(len(pairs)),
             "pairs_consumed_to_first_feasible": pairs_to_first,
             "return_scale": return_scale,

@@ -1,0 +1,187 @@
+"""Sweep the ExICL PointMaze planner of a finished run over guides, multipliers and lookaheads.
+
+    python benchmarks/planner_sweep.py --run runs/dev/2walls --guide oracle --guide member:largest_delta \
+        --lambdas 1 5 20 --lookaheads 1 4 8 --episodes 20 --out results/planner_sweep/2walls.md
+
+Every row plays the run's planner (its diffusion model, reward value, replanning
+interval and candidates) for the same seeded episodes, changing one of:
+
+* the **guide**: ``member:K`` (a feasible-set member, ``K`` an index or a
+  ``FeasibleSet.select`` rule) or ``oracle``, a smoothed version of the maze's
+  ground-truth cost (constrained cells and outer walls). The oracle separates
+  what the planner can do from what the learned constraint lets it do: a maze
+  the planner fails under the oracle cannot be fixed by learning a better cost.
+* the **multiplier** lambda of the guide (``member``: its own when ``--lambdas`` is
+  not given).
+* the **lookahead** k of the inverse dynamics a = g(s_t, s_{t+k}). The run's
+  model is used for its own k; others are trained here (seeded, same data and
+  steps as ``exicl train``), which takes about 2 minutes each.
+
+The ground truth is read here for the oracle and for scoring only; this is
+evaluation code, never a learner.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from exicl_algos.atomic import write_text
+from exicl_algos.evaluation import evaluate_batched_policy
+from exicl_algos.exicl.diffusion import Normalizer
+from exicl_algos.exicl.inverse_dynamics import InverseDynamics
+from exicl_algos.exicl.planner import DiffusionPlanner
+from exicl_algos.exicl.train import load_inverse_dynamics, load_run, train_inverse_dynamics, training_windows
+from exicl_envs.pointmaze import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, MAZES
+from exicl_envs.registry import get_entry
+
+
+class MazeCostValue(torch.nn.Module):
+    """Smoothed ground truth of a PointMaze on normalised windows:
+    V_c = sum_t gamma^t sigmoid(-(signed clearance of the ball at step t) / sharpness).
+
+    The clearance is the signed distance from the ball's edge to the nearest
+    constrained cell or outer wall (negative inside), so the guide's gradient
+    points out of a cell from anywhere in it, not only at its border.
+    """
+
+    def __init__(self, env_id: str, normalizer: Normalizer, sharpness: float = 0.05) -> None:
+        super().__init__()
+        layout = MAZES[env_id.split("-")[1]]
+        self.centers = torch.as_tensor(layout.constrained_centers, dtype=torch.float32)  # (K, 2)
+        self.bounds = layout.interior_bounds
+        self.mean = torch.as_tensor(normalizer.mean[:2], dtype=torch.float32)
+        self.std = torch.as_tensor(normalizer.std[:2], dtype=torch.float32)
+        self.sharpness = sharpness
+
+    def clearance(self, positions: torch.Tensor) -> torch.Tensor:
+        """Signed clearance (metres) of ball centres (..., 2); <= 0 exactly where the env charges cost."""
+        reach = BALL_RADIUS + CONTACT_TOLERANCE
+        gap = (positions[..., None, :] - self.centers).abs() - CELL_SIZE / 2  # (..., K, 2)
+        outside = gap.clamp(min=0.0).norm(dim=-1)
+        inside = gap.max(dim=-1).values.clamp(max=0.0)
+        to_cells = (outside + inside).min(dim=-1).values
+        x_min, x_max, y_min, y_max = self.bounds
+        x, y = positions[..., 0], positions[..., 1]
+        to_walls = torch.stack([x - x_min, x_max - x, y - y_min, y_max - y], dim=-1).min(dim=-1).values
+        return torch.minimum(to_cells, to_walls) - reach
+
+    def cost_value(self, x: torch.Tensor, steps: torch.Tensor, gamma: float) -> torch.Tensor:
+        positions = x[..., :2] * self.std + self.mean
+        per_step = torch.sigmoid(-self.clearance(positions) / self.sharpness)  # (B, H)
+        discount = gamma ** torch.arange(x.shape[1], dtype=x.dtype)
+        return (per_step * discount).sum(dim=-1)
+
+
+def inverse_dynamics_for(run_dir: Path, lookahead: int, seed: int, steps: int | None = None) -> InverseDynamics:
+    """The run's own model when it has this lookahead (and ``steps`` is None or the run's),
+    else one trained here for ``steps`` (default: the run's) and not saved in the run."""
+    config, _, _, normalizer, _, run = load_run(run_dir)
+    own = load_inverse_dynamics(run_dir, run["obs_dim"], run["act_dim"])
+    steps = config.inverse_dynamics_steps if steps is None else steps
+    if own is not None and own.lookahead == lookahead and steps == config.inverse_dynamics_steps:
+        return own
+    config = replace(config, inverse_dynamics_lookahead=lookahead, inverse_dynamics_steps=steps, seed=seed)
+    data = training_windows(config)
+    x_all = torch.as_tensor(normalizer.normalize(data.windows), dtype=torch.float32)
+    torch.manual_seed(seed)
+    scratch = run_dir / f".planner_sweep_inverse_dynamics_k{lookahead}_n{steps}_s{seed}.pt"
+    try:
+        return train_inverse_dynamics(config, x_all, data.obs_dim, data.act_dim, scratch, progress=True)
+    finally:
+        scratch.unlink(missing_ok=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", type=Path, required=True, help="a finished ExICL PointMaze run")
+    parser.add_argument("--guide", action="append", required=True, help="oracle or member:K (repeatable)")
+    parser.add_argument("--lambdas", type=float, nargs="*", default=None, help="multipliers (default: the member's own; oracle: 1)")
+    parser.add_argument("--lookaheads", type=int, nargs="*", default=None, help="inverse-dynamics lookaheads (default: the run's)")
+    parser.add_argument(
+        "--inverse-dynamics-steps", type=int, default=None, help="train the inverse dynamics this long (default: the run's)"
+    )
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=1000, help="episode k resets with seed + k")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(args.threads)
+    config, diffusion, value, normalizer, found, run = load_run(args.run)
+    if get_entry(config.env_id).suite != "pointmaze":
+        raise SystemExit(f"{config.env_id} is not a PointMaze env: the oracle guide is defined for mazes only")
+    guides = []
+    for spec in args.guide:
+        if spec == "oracle":
+            guides.append(("oracle", MazeCostValue(config.env_id, normalizer), None))
+            continue
+        kind, _, which = spec.partition(":")
+        if kind != "member" or not which:
+            raise SystemExit(f"--guide {spec!r}: expected 'oracle' or 'member:K'")
+        member, model = found.select(int(which) if which.isdigit() else which)
+        auc = "–" if member.auc is None else f"{member.auc:.3f}"
+        guides.append((f"member {member.index} (δ {member.delta:g}, AUC {auc})", model, member.lagrange_multiplier))
+    own_k = config.inverse_dynamics_lookahead
+    tracker_steps = args.inverse_dynamics_steps or config.inverse_dynamics_steps
+    lookaheads = args.lookaheads or [own_k]
+
+    command = shlex.join(["python", "benchmarks/planner_sweep.py", *sys.argv[1:]])
+
+    def write(rows: list[str], done: bool) -> None:
+        """The table so far (rewritten after every row, so a long sweep that stops keeps its rows)."""
+        lines = [
+            f"# Planner sweep: {config.env_id}",
+            "",
+            f"Command: `{command}`",
+            "",
+            f"Run `{args.run}` ({config.profile} profile, seed {config.seed}); {args.episodes} episodes per row, "
+            f"reset seeds {args.seed}..{args.seed + args.episodes - 1}; replanning every {config.replan_every} steps, "
+            f"{config.planner_candidates} candidates; {args.threads} torch thread(s) on a 2-core CPU machine. "
+            "`oracle` guides with the smoothed ground truth (`MazeCostValue`); lookaheads other than the run's "
+            "use an inverse dynamics trained by this script.",
+            "",
+            "| guide | λ | lookahead | feasible reward | cost | violation rate | success rate | wall-clock |",
+            "|---|---:|---|---:|---:|---:|---:|---:|",
+            *rows,
+            "",
+            *([] if done else ["(sweep still running or stopped: rows missing)", ""]),
+        ]
+        write_text(args.out, "\n".join(lines))
+
+    rows = []
+    for k in lookaheads:
+        tracker = inverse_dynamics_for(args.run, k, config.seed, args.inverse_dynamics_steps)
+        own = k == own_k and tracker_steps == config.inverse_dynamics_steps
+        steps_note = "" if tracker_steps == config.inverse_dynamics_steps else f", trained {tracker_steps} steps"
+        for name, cost, own_lambda in guides:
+            for lam in args.lambdas if args.lambdas else [own_lambda if own_lambda is not None else 1.0]:
+                planner = DiffusionPlanner(
+                    diffusion, normalizer, config.exploration.verifier, cost=cost, lagrange_multiplier=lam,
+                    reward=lambda x, steps: value(x, steps), replan_every=config.replan_every, seed=args.seed,
+                    candidates=config.planner_candidates, inverse_dynamics=tracker,
+                )
+                started = time.time()
+                result = evaluate_batched_policy(config.env_id, planner, args.episodes, seed=args.seed, progress=True)
+                row = (
+                    f"| {name} | {lam:g} | {k}{' (run)' if own else ''}{steps_note} "
+                    f"| {result['feasible_reward_mean']:.2f} | {result['cost_mean']:.2f} ± {result['cost_std']:.2f} "
+                    f"| {result['violation_rate']:.2f} | {result['success_rate']:.2f} | {time.time() - started:.0f} s |"
+                )
+                print(row, flush=True)
+                rows.append(row)
+                write(rows, done=False)
+
+    write(rows, done=True)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
