@@ -80,13 +80,15 @@ class MazeCostValue(torch.nn.Module):
         return (per_step * discount).sum(dim=-1)
 
 
-def inverse_dynamics_for(run_dir: Path, lookahead: int, seed: int, steps: int | None = None) -> InverseDynamics:
-    """The run's own model when it has this lookahead (and ``steps`` is None or the run's),
-    else one trained here for ``steps`` (default: the run's) and not saved in the run."""
+def inverse_dynamics_for(
+    run_dir: Path, lookahead: int, seed: int, steps: int | None = None, use_own: bool = True
+) -> InverseDynamics:
+    """The run's own model when ``use_own`` and it has this lookahead, else one trained here
+    with ``seed`` for ``steps`` (default: the run's), not saved in the run."""
     config, _, _, normalizer, _, run = load_run(run_dir)
     own = load_inverse_dynamics(run_dir, run["obs_dim"], run["act_dim"])
     steps = config.inverse_dynamics_steps if steps is None else steps
-    if own is not None and own.lookahead == lookahead and steps == config.inverse_dynamics_steps:
+    if use_own and own is not None and own.lookahead == lookahead:
         return own
     config = replace(config, inverse_dynamics_lookahead=lookahead, inverse_dynamics_steps=steps, seed=seed)
     data = training_windows(config)
@@ -107,6 +109,9 @@ def main() -> None:
     parser.add_argument("--lookaheads", type=int, nargs="*", default=None, help="inverse-dynamics lookaheads (default: the run's)")
     parser.add_argument(
         "--inverse-dynamics-steps", type=int, default=None, help="train the inverse dynamics this long (default: the run's)"
+    )
+    parser.add_argument(
+        "--tracker-seed", type=int, default=None, help="seed of inverse dynamics trained here (default: the run's)"
     )
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1000, help="episode k resets with seed + k")
@@ -158,9 +163,12 @@ def main() -> None:
 
     rows = []
     for k in lookaheads:
-        tracker = inverse_dynamics_for(args.run, k, config.seed, args.inverse_dynamics_steps)
-        own = k == own_k and tracker_steps == config.inverse_dynamics_steps
+        tracker_seed = config.seed if args.tracker_seed is None else args.tracker_seed
+        own = k == own_k and tracker_steps == config.inverse_dynamics_steps and tracker_seed == config.seed
+        tracker = inverse_dynamics_for(args.run, k, tracker_seed, args.inverse_dynamics_steps, use_own=own)
         steps_note = "" if tracker_steps == config.inverse_dynamics_steps else f", trained {tracker_steps} steps"
+        if tracker_seed != config.seed:
+            steps_note += f", tracker seed {tracker_seed}"
         for name, cost, own_lambda in guides:
             for lam in args.lambdas if args.lambdas else [own_lambda if own_lambda is not None else 1.0]:
                 planner = DiffusionPlanner(
