@@ -15,7 +15,8 @@ interval and candidates) for the same seeded episodes, changing one of:
   not given).
 * the **lookahead** k of the inverse dynamics a = g(s_t, s_{t+k}). The run's
   model is used for its own k; others are trained here (seeded, same data and
-  steps as ``exicl train``), which takes about 2 minutes each.
+  steps as ``exicl train``), which takes about 2 minutes each. ``--tracker-seed``
+  retrains with another seed, which also redraws the held-out expert split.
 
 The ground truth is read here for the oracle and for scoring only; this is
 evaluation code, never a learner.
@@ -111,7 +112,7 @@ def main() -> None:
         "--inverse-dynamics-steps", type=int, default=None, help="train the inverse dynamics this long (default: the run's)"
     )
     parser.add_argument(
-        "--tracker-seed", type=int, default=None, help="seed of inverse dynamics trained here (default: the run's)"
+        "--tracker-seed", type=int, default=None, help="seed of inverse dynamics trained here: initialisation, batches and held-out split (default: the run's)"
     )
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1000, help="episode k resets with seed + k")
