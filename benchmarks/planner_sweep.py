@@ -36,6 +36,7 @@ import torch
 
 from exicl_algos.atomic import write_text
 from exicl_algos.evaluation import evaluate_batched_policy
+from exicl_algos.exicl.config import ExICLConfig
 from exicl_algos.exicl.diffusion import Normalizer
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics
 from exicl_algos.exicl.planner import DiffusionPlanner
@@ -82,14 +83,21 @@ class MazeCostValue(torch.nn.Module):
 
 
 def inverse_dynamics_for(
-    run_dir: Path, lookahead: int, seed: int, steps: int | None = None, use_own: bool = True
+    run_dir: Path,
+    config: ExICLConfig,
+    normalizer: Normalizer,
+    dims: tuple[int, int],
+    lookahead: int,
+    seed: int,
+    steps: int | None = None,
+    use_own: bool = True,
 ) -> InverseDynamics:
     """The run's own model when ``use_own`` and it has this lookahead, else one trained here
-    with ``seed`` for ``steps`` (default: the run's), not saved in the run."""
-    config, _, _, normalizer, _, run = load_run(run_dir)
-    own = load_inverse_dynamics(run_dir, run["obs_dim"], run["act_dim"])
+    with ``seed`` for ``steps`` (default: the run's), not saved in the run.
+    ``config``, ``normalizer`` and ``dims`` (obs_dim, act_dim) are the run's (``load_run``)."""
     steps = config.inverse_dynamics_steps if steps is None else steps
-    if use_own and own is not None and own.lookahead == lookahead:
+    own = load_inverse_dynamics(run_dir, *dims) if use_own else None
+    if own is not None and own.lookahead == lookahead:
         return own
     config = replace(config, inverse_dynamics_lookahead=lookahead, inverse_dynamics_steps=steps, seed=seed)
     data = training_windows(config)
@@ -166,7 +174,10 @@ def main() -> None:
     for k in lookaheads:
         tracker_seed = config.seed if args.tracker_seed is None else args.tracker_seed
         own = k == own_k and tracker_steps == config.inverse_dynamics_steps and tracker_seed == config.seed
-        tracker = inverse_dynamics_for(args.run, k, tracker_seed, args.inverse_dynamics_steps, use_own=own)
+        tracker = inverse_dynamics_for(
+            args.run, config, normalizer, (run["obs_dim"], run["act_dim"]), k, tracker_seed,
+            args.inverse_dynamics_steps, use_own=own,
+        )
         steps_note = "" if tracker_steps == config.inverse_dynamics_steps else f", trained {tracker_steps} steps"
         if tracker_seed != config.seed:
             steps_note += f", tracker seed {tracker_seed}"

@@ -154,7 +154,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
     started = time.time()
 
     data = training_windows(config)
-    windows, starts, returns, is_expert = data.windows, data.starts, data.returns, data.is_expert
+    windows, returns, is_expert = data.windows, data.returns, data.is_expert
     obs_dim, act_dim, H = data.obs_dim, data.act_dim, config.diffusion.horizon
 
     normalizer_path = out / "normalizer.json"
