@@ -63,9 +63,17 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     assert torch.load(out / "inverse_dynamics.pt", weights_only=False)["step"] == config.inverse_dynamics_steps
     diffusion_state = torch.load(out / "diffusion.pt", weights_only=False)
     assert diffusion_state["step"] == config.diffusion_steps
-    # A rerun resumes: the trained models are not trained again.
+    # A rerun resumes: the trained models are not trained again, and the exploration it
+    # re-runs on them finds the same members as the uninterrupted run did.
+    first_phi = torch.load(out / "constraints" / "member_0.pt", weights_only=False)
     run_exicl(config, out, progress=False)
     assert torch.load(out / "diffusion.pt", weights_only=False)["step"] == config.diffusion_steps
+    rerun = json.loads((out / "run.json").read_text())
+    for before, after in zip(run["members"], rerun["members"], strict=True):
+        before["extra"].pop("wall_clock_s"), after["extra"].pop("wall_clock_s")
+        assert before == after
+    second_phi = torch.load(out / "constraints" / "member_0.pt", weights_only=False)
+    assert all(torch.equal(first_phi[k], second_phi[k]) for k in first_phi)
     with pytest.raises(ValueError, match="different config"):
         run_exicl(dataclasses.replace(config, seed=1), out, progress=False)
     assert found.feasible() == [0, 1]

@@ -22,7 +22,7 @@ class ExICLConfig:
     diffusion_steps: int = 5_000  # training steps of the trajectory model
     value_steps: int = 3_000  # training steps of the reward value model
     inverse_dynamics_steps: int = 3_000  # training steps of the planner's inverse dynamics a = g(s, s')
-    inverse_dynamics_lookahead: int = 8  # k of a = g(s_t, s_{t+k}): the planner aims k planned steps ahead (planner_diagnosis)
+    inverse_dynamics_lookahead: int = 16  # k of a = g(s_t, s_{t+k}): the planner aims k planned steps ahead (results/planner_sweep)
     batch_size: int = 64  # windows per training step
     learning_rate: float = 2e-4  # Adam step size of diffusion and value models
     gamma: float = 0.99  # discount of returns and cost values

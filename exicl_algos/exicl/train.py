@@ -179,7 +179,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
 
     def reward_loss(generator):
         idx = torch.randint(0, len(x_all), (config.batch_size,), generator=generator)
-        return value_loss(value, diffusion.q_sample, diffusion.n_steps, x_all[idx], targets[idx])
+        return value_loss(value, diffusion.q_sample, diffusion.n_steps, x_all[idx], targets[idx], generator)
 
     _train_model("value", value, reward_loss, config.value_steps, config, out / "value.pt", progress)
     train_inverse_dynamics(config, x_all, obs_dim, act_dim, out / "inverse_dynamics.pt", progress)
@@ -198,6 +198,9 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         member.auc = constraint_auc(pair_cost(model, normalizer), pairs, labels)
         aucs.append(member.auc)
 
+    # phi's initial weights must not depend on which models this process trained
+    # (a resumed run skips the training), so the global RNG is reseeded here.
+    torch.manual_seed(config.seed)
     found = explore(
         diffusion,
         experts,

@@ -83,8 +83,18 @@ class ValueModel(nn.Module):
 
 
 def value_loss(
-    model: ValueModel, diffusion_q_sample, n_steps: int, windows: torch.Tensor, targets: torch.Tensor
+    model: ValueModel,
+    diffusion_q_sample,
+    n_steps: int,
+    windows: torch.Tensor,
+    targets: torch.Tensor,
+    generator: torch.Generator | None = None,
 ) -> torch.Tensor:
-    """MSE of V_r on windows noised to uniformly drawn steps (``diffusion_q_sample(x0, i)``)."""
-    steps = torch.randint(0, n_steps, (windows.shape[0],), device=windows.device)
-    return nn.functional.mse_loss(model(diffusion_q_sample(windows, steps), steps), targets)
+    """MSE of V_r on windows noised to uniformly drawn steps (``diffusion_q_sample(x0, i, noise)``).
+
+    Steps and noise come from ``generator`` so that training (and a resumed training)
+    leaves the global RNG alone.
+    """
+    steps = torch.randint(0, n_steps, (windows.shape[0],), device=windows.device, generator=generator)
+    noise = torch.randn(windows.shape, device=windows.device, dtype=windows.dtype, generator=generator)
+    return nn.functional.mse_loss(model(diffusion_q_sample(windows, steps, noise), steps), targets)
