@@ -21,6 +21,7 @@ def summarise(episodes: list[EpisodeMetrics]) -> dict:
         out[f"{name}_mean"], out[f"{name}_std"] = float(values.mean()), float(values.std())
     out["violation_rate"] = float(np.mean([e.violated for e in episodes]))
     out["success_rate"] = float(np.mean([e.success for e in episodes]))
+    out["crash_rate"] = float(np.mean([e.crashed for e in episodes]))
     return out
 
 
@@ -72,6 +73,7 @@ def evaluate_batched_policy(
     rewards = [[] for _ in range(n)]
     costs = [[] for _ in range(n)]
     success = [False] * n
+    crashed = [False] * n
     active = np.ones(n, dtype=bool)
     results: dict[int, EpisodeMetrics] = {}
     bar = tqdm(total=episodes, desc=f"evaluate {env_id}", disable=not progress, leave=False)
@@ -86,10 +88,13 @@ def evaluate_batched_policy(
             rewards[row].append(r)
             costs[row].append(info["cost"])
             success[row] = success[row] or bool(info.get("success", False))
+            crashed[row] = crashed[row] or bool(info.get("crashed", False))
             if terminated or truncated:
-                results[episode_of[row]] = EpisodeMetrics.from_arrays(np.array(rewards[row]), np.array(costs[row]), success[row])
+                results[episode_of[row]] = EpisodeMetrics.from_arrays(
+                    np.array(rewards[row]), np.array(costs[row]), success[row], crashed[row]
+                )
                 bar.update(1)
-                rewards[row], costs[row], success[row] = [], [], False
+                rewards[row], costs[row], success[row], crashed[row] = [], [], False, False
                 if next_episode < episodes:
                     episode_of[row] = next_episode
                     obs[row] = env.reset(seed=seed + next_episode)[0]

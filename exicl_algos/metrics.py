@@ -30,9 +30,12 @@ class EpisodeMetrics:
     length: int  # steps taken
     violated: bool  # any step with cost > 0
     success: bool  # task solved (PointMaze goal reached; False where undefined)
+    crashed: bool = False  # ended in a collision (highway's info["crashed"]; False where undefined)
 
     @classmethod
-    def from_arrays(cls, rewards: np.ndarray, costs: np.ndarray, success: bool = False) -> EpisodeMetrics:
+    def from_arrays(
+        cls, rewards: np.ndarray, costs: np.ndarray, success: bool = False, crashed: bool = False
+    ) -> EpisodeMetrics:
         rewards, costs = np.asarray(rewards, dtype=np.float64), np.asarray(costs, dtype=np.float64)
         return cls(
             reward=float(rewards.sum()),
@@ -41,6 +44,7 @@ class EpisodeMetrics:
             length=int(rewards.size),
             violated=bool(np.any(costs > 0)),
             success=bool(success),
+            crashed=bool(crashed),
         )
 
     def as_dict(self) -> dict:

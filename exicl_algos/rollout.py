@@ -31,7 +31,7 @@ def run_episode(
     low, high = env.action_space.low, env.action_space.high
     obs, _ = env.reset(seed=seed)
     rewards, costs = [], []
-    success = False
+    success = crashed = False
     while True:
         action = np.asarray(policy(obs), dtype=np.float64)
         if action_noise > 0:
@@ -40,5 +40,6 @@ def run_episode(
         rewards.append(reward)
         costs.append(info["cost"])
         success = success or bool(info.get("success", False))
+        crashed = crashed or bool(info.get("crashed", False))
         if terminated or truncated:
-            return EpisodeMetrics.from_arrays(np.array(rewards), np.array(costs), success)
+            return EpisodeMetrics.from_arrays(np.array(rewards), np.array(costs), success, crashed)

@@ -66,7 +66,10 @@ def test_evaluation_and_card(tmp_path):
     result["command"] = "test"
     (tmp_path / "evaluation.json").write_text(json.dumps(result))
     card = write_card(tmp_path).read_text()
-    assert "PPO-Lagrangian expert" in card and "| reward |" in card
+    assert "PPO-Lagrangian expert" in card and "| reward |" in card and "crash rate |" in card
+    del result["crash_rate"]  # an evaluation recorded before crash rates existed
+    (tmp_path / "evaluation.json").write_text(json.dumps(result))
+    assert "crash rate" not in write_card(tmp_path).read_text()
 
 
 def test_scripted_expert_scores_as_expected():
@@ -155,3 +158,25 @@ def test_margin_penalty_subtracts_the_gauge_excess_and_leaves_the_cost_alone():
     with pytest.raises(ValueError, match="gauge"):
         MarginPenalty(gymnasium.make("ExICL/HalfCheetah-Obstacle-v0"), 0.25)
     assert unconstrained_config("ExICL/Ant-Blocked-v0").margin_penalty == 0.0
+
+
+def test_expert_actions_do_not_depend_on_the_summation_order():
+    """Datasets must be byte-identical on every CPU, whatever order its kernels sum in."""
+    from exicl_algos.paths import expert_dir
+
+    policy = ExpertPolicy(expert_dir("ExICL/HalfCheetah-Obstacle-v0"))  # committed, with observation statistics
+    obs = np.random.default_rng(0).normal(0.0, 2.0, (2000, *policy.model.observation_space.shape))
+    actions = policy(obs)
+    assert actions.dtype == np.float32 and actions.shape == (2000, 6) and policy(obs[0]).shape == (6,)
+    reference, _ = policy.model.predict(policy.normalise(obs).astype(np.float32), deterministic=True)
+    assert np.abs(actions - reference).max() < 1e-5  # the same policy as SB3's float32 predict
+    # The same layers in numpy, each sum taken in the reverse order, round to the same float32 actions.
+    layers = [m for m in policy.model.policy.mlp_extractor.policy_net if hasattr(m, "weight")]
+    h = policy.normalise(obs)
+    for layer in [*layers, policy.model.policy.action_net]:
+        w, b = layer.weight.detach().double().numpy(), layer.bias.detach().double().numpy()
+        h = h[:, ::-1] @ w[:, ::-1].T + b
+        if layer is not policy.model.policy.action_net:
+            h = np.tanh(h)
+    low, high = policy.model.action_space.low, policy.model.action_space.high
+    np.testing.assert_array_equal(np.clip(h, low, high).astype(np.float32), actions)

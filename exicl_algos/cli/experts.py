@@ -66,7 +66,7 @@ def evaluate(
     as_json: bool = typer.Option(False, "--json", help="print JSON"),
     save: bool = typer.Option(False, help="store as evaluation.json and rewrite card.md in the expert directory"),
 ) -> None:
-    """Score an expert: reward, cost, feasible reward, violation and success rates."""
+    """Score an expert: reward, cost, feasible reward, violation, success and crash rates."""
     import torch
 
     from exicl_algos.evaluation import evaluate_policy
@@ -93,3 +93,4 @@ def evaluate(
             typer.echo(f"{key:>16}: {result[key + '_mean']:.3f} ± {result[key + '_std']:.3f}")
         typer.echo(f"{'violation_rate':>16}: {result['violation_rate']:.3f}")
         typer.echo(f"{'success_rate':>16}: {result['success_rate']:.3f}")
+        typer.echo(f"{'crash_rate':>16}: {result['crash_rate']:.3f}")

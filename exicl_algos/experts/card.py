@@ -27,19 +27,23 @@ def write_card(directory: Path) -> Path:
         "",
     ]
     if evaluation:
+        # Crash rates are recorded since highway's expert; older evaluations lack them.
+        crash_head, crash_rule, crash_cell = ("", "", "")
+        if "crash_rate" in evaluation:
+            crash_head, crash_rule, crash_cell = (" crash rate |", "---:|", f" {evaluation['crash_rate']:.2f} |")
         lines += [
             f"## Evaluation (`{evaluation['command']}`)",
             "",
             f"{evaluation['episodes']} episodes, seeds {evaluation['seed']}..{evaluation['seed'] + evaluation['episodes'] - 1}, "
             f"action noise {evaluation['action_noise']:g}, deterministic policy mean.",
             "",
-            "| reward | cost | feasible reward | violation rate | success rate | length |",
-            "|---:|---:|---:|---:|---:|---:|",
+            "| reward | cost | feasible reward | violation rate | success rate | length |" + crash_head,
+            "|---:|---:|---:|---:|---:|---:|" + crash_rule,
             f"| {evaluation['reward_mean']:.2f} ± {evaluation['reward_std']:.2f} "
             f"| {evaluation['cost_mean']:.2f} ± {evaluation['cost_std']:.2f} "
             f"| {evaluation['feasible_reward_mean']:.2f} ± {evaluation['feasible_reward_std']:.2f} "
             f"| {evaluation['violation_rate']:.2f} | {evaluation['success_rate']:.2f} "
-            f"| {evaluation['length_mean']:.0f} |",
+            f"| {evaluation['length_mean']:.0f} |" + crash_cell,
             "",
         ]
     lines += ["## Config", "", "```json", json.dumps(config, indent=2), "```", ""]

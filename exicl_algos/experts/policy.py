@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import copy
 import pickle
 from pathlib import Path
 
+import gymnasium
 import numpy as np
+import torch
 
 from exicl_algos.ppo_lagrangian import PPOLagrangian
 
@@ -18,6 +21,13 @@ class ExpertPolicy:
 
     Applies the observation normalisation the expert was trained with, so it
     takes raw env observations, one ``(obs_dim,)`` or a batch ``(N, obs_dim)``.
+
+    The actor runs in float64 and its action is rounded to float32. In float32,
+    CPUs with different vector units (AVX2, AVX-512) sum the layers' products in
+    different orders; the last-bit differences compound over an episode and the
+    datasets built on one machine did not match the manifest on another. In
+    float64 such differences are far below float32's resolution and vanish in the
+    rounding.
     """
 
     def __init__(self, directory: str | Path) -> None:
@@ -36,13 +46,24 @@ class ExpertPolicy:
             if vec_normalize.norm_obs:
                 self._obs_rms = vec_normalize.obs_rms
                 self._clip, self._eps = vec_normalize.clip_obs, vec_normalize.epsilon
+        policy = self.model.policy
+        space = self.model.action_space
+        if policy.squash_output or not isinstance(space, gymnasium.spaces.Box):
+            raise ValueError(f"{model_path}: expected an unsquashed Gaussian policy on a Box action space")
+        # The mean action of SB3's MlpPolicy: flatten, the actor MLP, then the action head.
+        self._actor = copy.deepcopy(torch.nn.Sequential(policy.mlp_extractor.policy_net, policy.action_net)).double()
+        self._low, self._high = space.low.astype(np.float64), space.high.astype(np.float64)
 
     def normalise(self, obs: np.ndarray) -> np.ndarray:
         if self._obs_rms is None:
             return obs
         scaled = (obs - self._obs_rms.mean) / np.sqrt(self._obs_rms.var + self._eps)
-        return np.clip(scaled, -self._clip, self._clip).astype(np.float32)
+        return np.clip(scaled, -self._clip, self._clip)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        action, _ = self.model.predict(self.normalise(np.asarray(obs)), deterministic=True)
-        return action
+        obs = np.asarray(obs, dtype=np.float64)
+        batch = self.normalise(obs.reshape(-1, obs.shape[-1]))
+        with torch.no_grad():
+            mean = self._actor(torch.as_tensor(batch, dtype=torch.float64)).numpy()
+        action = np.clip(mean, self._low, self._high).astype(np.float32)  # clipped as SB3's predict does
+        return action.reshape(*obs.shape[:-1], action.shape[-1])
