@@ -122,6 +122,10 @@ def main() -> None:
     parser.add_argument(
         "--tracker-seed", type=int, default=None, help="seed of inverse dynamics trained here: initialisation, batches and held-out split (default: the run's)"
     )
+    parser.add_argument(
+        "--normalise-guide", choices=("run", "on", "off"), default="run",
+        help="divide the guide by 1 + lambda (VerifierConfig.normalise_guide; default: as the run did)",
+    )
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1000, help="episode k resets with seed + k")
     parser.add_argument("--threads", type=int, default=1)
@@ -130,6 +134,9 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(args.threads)
     config, diffusion, value, normalizer, found, run = load_run(args.run)
+    verifier = config.exploration.verifier
+    if args.normalise_guide != "run":
+        verifier = replace(verifier, normalise_guide=args.normalise_guide == "on")
     if get_entry(config.env_id).suite != "pointmaze":
         raise SystemExit(f"{config.env_id} is not a PointMaze env: the oracle guide is defined for mazes only")
     guides = []
@@ -158,7 +165,8 @@ def main() -> None:
             "",
             f"Run `{args.run}` ({config.profile} profile, seed {config.seed}); {args.episodes} episodes per row, "
             f"reset seeds {args.seed}..{args.seed + args.episodes - 1}; replanning every {config.replan_every} steps, "
-            f"{config.planner_candidates} candidates; {args.threads} torch thread(s) on a 2-core CPU machine. "
+            f"{config.planner_candidates} candidates; guide divided by 1 + λ: {'yes' if verifier.normalise_guide else 'no'}; "
+            f"{args.threads} torch thread(s) on a 2-core CPU machine. "
             "`oracle` guides with the smoothed ground truth (`MazeCostValue`); lookaheads other than the run's "
             "use an inverse dynamics trained by this script.",
             "",
@@ -184,7 +192,7 @@ def main() -> None:
         for name, cost, own_lambda in guides:
             for lam in args.lambdas if args.lambdas else [own_lambda if own_lambda is not None else 1.0]:
                 planner = DiffusionPlanner(
-                    diffusion, normalizer, config.exploration.verifier, cost=cost, lagrange_multiplier=lam,
+                    diffusion, normalizer, verifier, cost=cost, lagrange_multiplier=lam,
                     reward=lambda x, steps: value(x, steps), replan_every=config.replan_every, seed=args.seed,
                     candidates=config.planner_candidates, inverse_dynamics=tracker,
                 )

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer, TemporalUnet
-from exicl_algos.exicl.verifier import VerifierConfig, divergence_to_experts, verify
+from exicl_algos.exicl.verifier import VerifierConfig, constrained_guide, divergence_to_experts, verify
 
 H, RADIUS = 8, 0.35
 
@@ -112,6 +112,23 @@ def test_same_seed_same_verdict(toy):
     a, pa = verify(diffusion, experts, DiscCost(normalizer), 1.0, CONFIG, generator=torch.Generator().manual_seed(4))
     b, pb = verify(diffusion, experts, DiscCost(normalizer), 1.0, CONFIG, generator=torch.Generator().manual_seed(4))
     assert a == b and torch.equal(pa, pb)
+
+
+class LinearCost:
+    def cost_value(self, x, steps, gamma):
+        return x[..., 1].sum(-1)
+
+
+def test_the_normalised_guide_weighs_the_cost_without_growing_with_lambda():
+    x = torch.randn(5, H, 4, generator=torch.Generator().manual_seed(0))
+    steps = torch.zeros(5, dtype=torch.long)
+    reward = lambda x, steps: x[..., 0].sum(-1)  # noqa: E731
+    raw = constrained_guide(LinearCost(), 3.0, replace(CONFIG, normalise_guide=False), reward)(x, steps)
+    assert torch.allclose(raw, reward(x, steps) - 3.0 * LinearCost().cost_value(x, steps, 0.99))
+    assert torch.allclose(constrained_guide(LinearCost(), 3.0, CONFIG, reward)(x, steps), raw / 4.0)
+    # A huge multiplier leaves the cost alone in the guide, at its own scale.
+    huge = constrained_guide(LinearCost(), 1e6, CONFIG, reward)(x, steps)
+    assert torch.allclose(huge, -LinearCost().cost_value(x, steps, 0.99), atol=1e-4)
 
 
 def test_divergence_is_zero_for_an_expert_window():
@@ -232,7 +249,8 @@ def test_decisive_starts_make_the_verifier_reject_no_constraint_and_keep_the_tru
                               generator=torch.Generator().manual_seed(5))
     no_constraint, _ = verify(diffusion, experts, NoCost(), 1.0, config, generator=torch.Generator().manual_seed(5),
                               decisive=starts)
-    true_constraint, _ = verify(diffusion, experts, DiscCost(normalizer), 1.0, config,
+    # lambda 10: the guide is divided by 1 + lambda, so this is the cost at 10/11 of its full weight.
+    true_constraint, _ = verify(diffusion, experts, DiscCost(normalizer), 10.0, config,
                                 generator=torch.Generator().manual_seed(5), decisive=starts)
     assert random_starts.decisive_match_rate is None
     assert no_constraint.match_rate < random_starts.match_rate - 0.1  # the decisive half fails more often

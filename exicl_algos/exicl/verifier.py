@@ -74,6 +74,7 @@ class VerifierConfig:
     gamma: float = 0.99  # discount of V_c
     reward_scale: float = 1.0  # V_r is divided by this in the guide
     cost_scale: float = 1.0  # V_c is divided by this in the guide
+    normalise_guide: bool = True  # divide the guide by 1 + lambda (as PPO-Lagrangian's surrogate): lambda weighs, not scales (results/planner_sweep)
     match_tolerance: float = 0.5  # normalised per-step distance within which a plan matches the experts
     required_match_rate: float = 0.8  # share of matching plans needed to accept
     expert_step_cost: float = 0.05  # epsilon per step: mean V_c of clean expert windows <= this * sum_t gamma^t
@@ -109,7 +110,12 @@ def constrained_guide(
     config: VerifierConfig,
     reward: RewardValue | None = None,
 ) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None:
-    """The per-plan value that guidance ascends: V_r / reward_scale - lambda V_c / cost_scale."""
+    """The per-plan value that guidance ascends: V_r / reward_scale - lambda V_c / cost_scale.
+
+    With ``config.normalise_guide`` it is divided by 1 + lambda, so a multiplier that
+    keeps growing moves the trade-off toward the cost instead of enlarging the
+    guidance step (a large step pushes plans off the data the model knows).
+    """
     if cost is None and reward is None:
         return None
 
@@ -119,6 +125,8 @@ def constrained_guide(
             value = value + reward(x, steps) / config.reward_scale
         if cost is not None and lagrange_multiplier > 0:
             value = value - lagrange_multiplier * cost.cost_value(x, steps, config.gamma) / config.cost_scale
+            if config.normalise_guide:
+                value = value / (1.0 + lagrange_multiplier)
         return value
 
     return guide
