@@ -126,6 +126,7 @@ def main() -> None:
         "--normalise-guide", choices=("run", "on", "off"), default="run",
         help="divide the guide by 1 + lambda (VerifierConfig.normalise_guide; default: as the run did)",
     )
+    parser.add_argument("--guide-scale", type=float, default=None, help="guidance step size (default: the run's)")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1000, help="episode k resets with seed + k")
     parser.add_argument("--threads", type=int, default=1)
@@ -137,6 +138,8 @@ def main() -> None:
     verifier = config.exploration.verifier
     if args.normalise_guide != "run":
         verifier = replace(verifier, normalise_guide=args.normalise_guide == "on")
+    if args.guide_scale is not None:
+        verifier = replace(verifier, guide_scale=args.guide_scale)
     if get_entry(config.env_id).suite != "pointmaze":
         raise SystemExit(f"{config.env_id} is not a PointMaze env: the oracle guide is defined for mazes only")
     guides = []
@@ -165,7 +168,7 @@ def main() -> None:
             "",
             f"Run `{args.run}` ({config.profile} profile, seed {config.seed}); {args.episodes} episodes per row, "
             f"reset seeds {args.seed}..{args.seed + args.episodes - 1}; replanning every {config.replan_every} steps, "
-            f"{config.planner_candidates} candidates; guide divided by 1 + λ: {'yes' if verifier.normalise_guide else 'no'}; "
+            f"{config.planner_candidates} candidates; guide scale {verifier.guide_scale:g}, divided by 1 + λ: {'yes' if verifier.normalise_guide else 'no'}; "
             f"{args.threads} torch thread(s) on a 2-core CPU machine. "
             "`oracle` guides with the smoothed ground truth (`MazeCostValue`); lookaheads other than the run's "
             "use an inverse dynamics trained by this script.",
