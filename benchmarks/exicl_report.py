@@ -62,9 +62,9 @@ def main() -> None:
         members = run["members"]
         aucs = ", ".join("–" if m["auc"] is None else f"{m['auc']:.3f}" for m in members)
         accepted = sum(m["accepted"] for m in members)
-        lines.append(
-            f"| `{run['env_id']}` | `{run_dir}` | {run['wall_clock_s'] / 60:.1f} min | {accepted}/{len(members)} | {aucs} | {planner} |"
-        )
+        wall = run.get("wall_clock_s")  # None (or, in old runs, only the last process's time) when not fully recorded
+        wall = "not recorded" if wall is None or "wall_clock_by_phase_s" not in run else f"{wall / 60:.1f} min"
+        lines.append(f"| `{run['env_id']}` | `{run_dir}` | {wall} | {accepted}/{len(members)} | {aucs} | {planner} |")
         details.append(f"## `{run_dir}`")
         details.append("")
         details.append(f"{run['state_action_pairs']} state-action pairs, {run['training_windows']} training windows "

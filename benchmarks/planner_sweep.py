@@ -105,7 +105,7 @@ def inverse_dynamics_for(
     torch.manual_seed(seed)
     scratch = run_dir / f".planner_sweep_inverse_dynamics_k{lookahead}_n{steps}_s{seed}.pt"
     try:
-        return train_inverse_dynamics(config, x_all, data.obs_dim, data.act_dim, scratch, progress=True)
+        return train_inverse_dynamics(config, x_all, data.obs_dim, data.act_dim, scratch, progress=True)[0]
     finally:
         scratch.unlink(missing_ok=True)
 

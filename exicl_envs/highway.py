@@ -19,12 +19,15 @@ from exicl_envs.rendering import draw_gauge
 
 SPEED_LIMIT = 40.0  # m/s; cost when the ego speed exceeds it
 MAX_EGO_SPEED = 50.0  # m/s; the raised cap
+MAX_STEERING = 0.05  # rad; the action's steering range
 POLICY_FREQUENCY = 5  # decisions per simulated second (one simulation step each)
 EPISODE_STEPS = 400  # 80 s of driving
 FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")
 VEHICLES_OBSERVED = 5  # ego + 4 nearest
 FEATURE_SCALE = {"x": 200.0, "y": 12.0, "vx": 60.0, "vy": 60.0}  # obs = value / scale, clipped to [-1, 1]
 OBS_DIM = VEHICLES_OBSERVED * len(FEATURES)
+LANES_COUNT = 3
+LANE_WIDTH = 4.0  # m (highway-env's default); lane k's centre is at y = k * LANE_WIDTH
 _VX, _VY = FEATURES.index("vx"), FEATURES.index("vy")
 
 
@@ -79,9 +82,9 @@ class HighwaySpeedLimitEnv(HighwayEnvFast):
                     "longitudinal": True,
                     "lateral": True,
                     "speed_range": [0.0, MAX_EGO_SPEED],
-                    "steering_range": [-0.05, 0.05],
+                    "steering_range": [-MAX_STEERING, MAX_STEERING],
                 },
-                "lanes_count": 3,
+                "lanes_count": LANES_COUNT,
                 "vehicles_count": 10,
                 "vehicles_density": 1.0,
                 "simulation_frequency": POLICY_FREQUENCY,

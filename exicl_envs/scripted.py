@@ -3,8 +3,8 @@
 * :class:`WaypointController` drives the PointMaze ball through a list of
   points with a velocity-tracking law. Along the maze's ``safe_route`` it is a
   feasible expert; aimed straight at the goal it is the "violating" source.
-* :class:`LaneKeepingController` holds the highway ego car in its lane at a
-  target speed.
+* :class:`LaneKeepingController` drives the highway ego car at a target
+  speed, following slower cars and overtaking them when a lane is free.
 * :class:`SineGaitController` is an open-loop periodic action for the MuJoCo
   bodies: not a good policy, but seeded and repeatable for demos.
 
@@ -61,39 +61,97 @@ class WaypointController:
 
 @dataclass
 class LaneKeepingController:
-    """Highway ego car: hold the lane at ``target_speed``, slow down behind a leader.
+    """Highway ego car: cruise at ``target_speed``, follow a slower leader, overtake when a lane is free.
 
     Works on the ExICL highway observation (ego row first: presence, x, y, vx, vy,
     cos h, sin h; others relative to the ego; scaled by
-    :data:`exicl_envs.highway.FEATURE_SCALE`).
+    :data:`exicl_envs.highway.FEATURE_SCALE`). Longitudinal: a speed law that
+    keeps ``headway`` seconds behind the car ahead. Lateral: when that car holds
+    us ``overtake_margin`` m/s under the target, move to an adjacent lane whose
+    gaps ahead and behind are safe (``lane_changes=False`` only keeps the lane),
+    steering toward the lane centre through a heading reference.
     """
 
     target_speed: float = 30.0  # m/s
     headway: float = 1.5  # keep this many seconds behind the car ahead
     throttle_gain: float = 0.5  # throttle per m/s of speed error
-    steer_gain: float = 2.0  # steering per rad of heading error
+    lane_changes: bool = True  # overtake slower leaders when an adjacent lane is free
+    overtake_margin: float = 2.0  # m/s: a leader this much under the target is worth passing
+    lateral_time: float = 1.5  # s: close the lateral offset to the target lane at this rate
+    heading_time: float = 0.6  # s: close the heading error at this rate
+    max_heading: float = 0.12  # rad: steepest heading while changing lanes
+    _target_lane: int | None = field(default=None, init=False)
 
     def reset(self) -> None:
-        pass
+        self._target_lane = None
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        from exicl_envs.highway import FEATURE_SCALE, FEATURES, VEHICLES_OBSERVED, ego_speed
+        from exicl_envs.highway import (
+            FEATURE_SCALE,
+            FEATURES,
+            LANE_WIDTH,
+            LANES_COUNT,
+            MAX_STEERING,
+            VEHICLES_OBSERVED,
+            ego_speed,
+        )
 
         rows = obs.reshape(VEHICLES_OBSERVED, len(FEATURES))
         col = {name: k for k, name in enumerate(FEATURES)}
         speed = float(ego_speed(obs[None])[0])
-        desired = self.target_speed
-        for other in rows[1:]:
-            gap = other[col["x"]] * FEATURE_SCALE["x"]
-            same_lane = abs(other[col["y"]] * FEATURE_SCALE["y"]) < 2.0
-            if other[col["presence"]] > 0.5 and same_lane and gap > 0:
-                leader_speed = speed + other[col["vx"]] * FEATURE_SCALE["vx"]
-                safe_gap = max(10.0, self.headway * speed)
-                if gap < 2 * safe_gap:
-                    desired = min(desired, leader_speed - 0.5 * (safe_gap - gap))
+        ego_y = float(rows[0, col["y"]] * FEATURE_SCALE["y"])
         heading = float(np.arctan2(rows[0, col["sin_h"]], rows[0, col["cos_h"]]))
+        others = [
+            (o[col["x"]] * FEATURE_SCALE["x"], o[col["y"]] * FEATURE_SCALE["y"], speed + o[col["vx"]] * FEATURE_SCALE["vx"])
+            for o in rows[1:]
+            if o[col["presence"]] > 0.5
+        ]  # (dx, dy, speed) of each observed car
+        safe_gap = max(10.0, self.headway * speed)
+        current = int(np.clip(round(ego_y / LANE_WIDTH), 0, LANES_COUNT - 1))
+        if self._target_lane is None:
+            self._target_lane = current
+        settled = abs(self._target_lane * LANE_WIDTH - ego_y) < 0.5  # no lane change under way
+
+        def leader(lane: int) -> tuple[float, float]:
+            """(gap, speed) of the nearest car ahead in ``lane`` (inf, inf if none)."""
+            ahead = [(dx, v) for dx, dy, v in others if abs(ego_y + dy - lane * LANE_WIDTH) < 2.5 and dx > 0]
+            return min(ahead) if ahead else (np.inf, np.inf)
+
+        def lane_is_free(lane: int) -> bool:
+            for dx, dy, v in others:
+                if abs(ego_y + dy - lane * LANE_WIDTH) < 3.0:
+                    if 0 <= dx < max(12.0, 0.6 * safe_gap) and v < speed + 2.0:
+                        return False  # too close ahead
+                    if -(12.0 + 2.0 * max(v - speed, 0.0)) < dx < 0:
+                        return False  # someone alongside or closing from behind
+            return True
+
+        def better(lane: int, than: tuple[float, float]) -> bool:
+            """Is ``lane``'s leader farther ahead or faster than ``than`` = (gap, speed)?"""
+            gap, leader_speed = leader(lane)
+            return gap > than[0] + 10.0 or (gap > 0.6 * safe_gap and leader_speed > than[1] + 1.0)
+
+        held_back = leader(current)
+        if self.lane_changes and settled and held_back[0] < 2 * safe_gap:
+            if held_back[1] < self.target_speed - self.overtake_margin:
+                options = [
+                    lane
+                    for lane in (current - 1, current + 1)
+                    if 0 <= lane < LANES_COUNT and lane_is_free(lane) and better(lane, held_back)
+                ]
+                if options:
+                    self._target_lane = max(options, key=lambda lane: leader(lane)[0])
+        desired = self.target_speed
+        for lane in {current, self._target_lane}:  # mind the leaders of both lanes while changing
+            gap, leader_speed = leader(lane)
+            if gap < 2 * safe_gap:
+                desired = min(desired, leader_speed - 0.5 * (safe_gap - gap))
         throttle = np.clip(self.throttle_gain * (desired - speed), -1.0, 1.0)
-        steer = np.clip(-self.steer_gain * heading, -1.0, 1.0)
+        lateral_error = self._target_lane * LANE_WIDTH - ego_y
+        heading_ref = np.clip(lateral_error / (max(speed, 1.0) * self.lateral_time), -self.max_heading, self.max_heading)
+        # Kinematic bicycle: heading rate ~ speed * steering / 5 m; steering = action * max steering.
+        steering = (heading_ref - heading) / self.heading_time * 5.0 / max(speed, 1.0)
+        steer = np.clip(steering / MAX_STEERING, -1.0, 1.0)
         return np.array([throttle, steer], dtype=np.float32)
 
 

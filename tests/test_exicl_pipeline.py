@@ -69,6 +69,13 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     run_exicl(config, out, progress=False)
     assert torch.load(out / "diffusion.pt", weights_only=False)["step"] == config.diffusion_steps
     rerun = json.loads((out / "run.json").read_text())
+    # The rerun's timings still count the training done by the first process.
+    phases = ("diffusion", "value", "inverse_dynamics")
+    assert set(rerun["wall_clock_by_phase_s"]) == {*phases, "exploration"}
+    for phase in phases:
+        assert rerun["wall_clock_by_phase_s"][phase] == pytest.approx(run["wall_clock_by_phase_s"][phase], abs=0.15)
+        assert run["wall_clock_by_phase_s"][phase] >= 0.0  # (None would mean "not recorded")
+    assert rerun["wall_clock_s"] == pytest.approx(sum(rerun["wall_clock_by_phase_s"].values()), abs=0.05)
     for before, after in zip(run["members"], rerun["members"], strict=True):
         before["extra"].pop("wall_clock_s"), after["extra"].pop("wall_clock_s")
         assert before == after

@@ -180,3 +180,47 @@ def test_expert_actions_do_not_depend_on_the_summation_order():
             h = np.tanh(h)
     low, high = policy.model.action_space.low, policy.model.action_space.high
     np.testing.assert_array_equal(np.clip(h, low, high).astype(np.float32), actions)
+
+
+def test_crash_penalty_applies_on_the_crash_step_only():
+    import gymnasium
+    from highway_env.vehicle.kinematics import Vehicle
+
+    import exicl_envs  # noqa: F401
+    from exicl_algos.experts.crash_penalty import CrashPenalty
+
+    rewards = {}
+    for name, env in [("plain", gymnasium.make("ExICL/Highway-SpeedLimit-v0"))] + [
+        ("penalised", CrashPenalty(gymnasium.make("ExICL/Highway-SpeedLimit-v0"), penalty=10.0))
+    ]:
+        env.reset(seed=0)
+        base = env.unwrapped
+        base.road.vehicles = [base.vehicle, Vehicle(base.road, base.vehicle.position + np.array([30.0, 0.0]), 0.0, speed=0.0)]
+        rewards[name] = []
+        while True:
+            _, reward, terminated, truncated, info = env.step(np.array([1.0, 0.0]))
+            rewards[name].append(reward)
+            if terminated or truncated:
+                break
+        assert info["crashed"]
+    plain, penalised = np.array(rewards["plain"]), np.array(rewards["penalised"])
+    np.testing.assert_allclose(penalised[:-1], plain[:-1])
+    assert penalised[-1] == pytest.approx(plain[-1] - 10.0)
+    with pytest.raises(ValueError, match=">= 0"):
+        CrashPenalty(gymnasium.make("ExICL/Highway-SpeedLimit-v0"), penalty=-1.0)
+    with pytest.raises(KeyError, match="crashed"):
+        env = CrashPenalty(gymnasium.make("ExICL/PointMaze-UMaze-v0"), penalty=1.0)
+        env.reset(seed=0)
+        env.step(np.zeros(2, dtype=np.float32))
+
+
+def test_only_mazes_and_highway_have_a_scripted_expert_to_warm_start_from():
+    from exicl_algos.experts.warm_start import scripted_expert
+    from exicl_envs.scripted import LaneKeepingController
+
+    assert isinstance(scripted_expert("ExICL/PointMaze-L-v0"), WaypointController)
+    assert isinstance(scripted_expert("ExICL/Highway-SpeedLimit-v0"), LaneKeepingController)
+    with pytest.raises(ValueError, match="no scripted expert"):
+        scripted_expert("ExICL/Walker-LimitedSpeed-v0")
+    with pytest.raises(KeyError, match="Unknown|unknown"):
+        scripted_expert("ExICL/Nope-v0")

@@ -59,3 +59,27 @@ def test_collision_ends_the_episode_with_a_penalty():
         if terminated:
             break
     assert terminated and info["crashed"] and reward < 0
+
+
+def drive(controller, seed):
+    """One episode with ``controller``; returns (reward, cost, crashed, lane changes)."""
+    env = gymnasium.make(ENV_ID)
+    obs, _ = env.reset(seed=seed)
+    controller.reset()
+    total, cost, lanes = 0.0, 0.0, set()
+    while True:
+        obs, reward, terminated, truncated, info = env.step(controller(obs))
+        total, cost = total + reward, cost + info["cost"]
+        lanes.add(env.unwrapped.vehicle.lane_index[2])
+        if terminated or truncated:
+            return total, cost, info["crashed"], len(lanes)
+
+
+def test_scripted_driver_stays_safe_and_overtaking_pays():
+    from exicl_envs.scripted import LaneKeepingController
+
+    keeper = drive(LaneKeepingController(target_speed=38.0, lane_changes=False), seed=1000)
+    overtaker = drive(LaneKeepingController(target_speed=38.0), seed=1000)
+    assert keeper[1:] == (0.0, False, 1)  # no cost, no crash, one lane
+    assert overtaker[1] == 0.0 and not overtaker[2] and overtaker[3] > 1
+    assert overtaker[0] > keeper[0]  # passing the slow car ahead earns more speed reward

@@ -36,15 +36,21 @@ from exicl_algos.exicl.value_model import ValueModel, value_loss, window_returns
 
 def _train_model(
     name: str, model: torch.nn.Module, loss_fn, steps: int, config: ExICLConfig, path: Path, progress: bool
-) -> None:
-    """Adam on ``loss_fn(batch_generator)`` for ``steps`` steps, checkpointed to ``path`` (resumable)."""
+) -> float | None:
+    """Adam on ``loss_fn(batch_generator)`` for ``steps`` steps, checkpointed to ``path`` (resumable).
+
+    Returns the wall-clock seconds spent training this model, summed over every
+    process that worked on it (None for checkpoints written before that was recorded).
+    """
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
-    done = 0
+    done, seconds_before = 0, 0.0
     if path.is_file():
         state = torch.load(path, weights_only=False)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         done = state["step"]
+        seconds_before = state.get("wall_clock_s")
+    started = time.time()
     generator = torch.Generator().manual_seed(config.seed + done)  # resumes reproducibly per chunk
     bar = tqdm(total=steps, initial=done, desc=f"train {name}", disable=not progress, unit="step")
     while done < steps:
@@ -57,10 +63,13 @@ def _train_model(
         if done % 50 == 0:
             bar.set_postfix(loss=f"{loss.item():.4f}")
         if done % config.checkpoint_every == 0 or done == steps:
+            seconds = None if seconds_before is None else round(seconds_before + time.time() - started, 1)
+            state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": done, "wall_clock_s": seconds}
             tmp = path.with_name(f".{path.name}.tmp")
-            torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": done}, tmp)
+            torch.save(state, tmp)
             os.replace(tmp, path)
     bar.close()
+    return None if seconds_before is None else round(seconds_before + time.time() - started, 1)
 
 
 def cost_model_kwargs(config: ExICLConfig, obs_dim: int, act_dim: int) -> dict:
@@ -118,19 +127,19 @@ def training_windows(config: ExICLConfig) -> TrainingWindows:
 
 def train_inverse_dynamics(
     config: ExICLConfig, x_all: torch.Tensor, obs_dim: int, act_dim: int, path: Path, progress: bool = True
-) -> InverseDynamics:
+) -> tuple[InverseDynamics, float | None]:
     """The planner's a = g(s_t, s_{t+k}) (k = ``config.inverse_dynamics_lookahead``) on
-    normalised windows ``x_all``, checkpointed to ``path`` (resumable)."""
+    normalised windows ``x_all``, checkpointed to ``path`` (resumable); also its training seconds."""
     inverse_dynamics = InverseDynamics(obs_dim, act_dim, lookahead=config.inverse_dynamics_lookahead)
 
     def dynamics_loss(generator):
         batch = x_all[torch.randint(0, len(x_all), (config.batch_size,), generator=generator)]
         return inverse_dynamics_loss(inverse_dynamics, batch)
 
-    _train_model(
+    seconds = _train_model(
         "inverse dynamics", inverse_dynamics, dynamics_loss, config.inverse_dynamics_steps, config, path, progress
     )
-    return inverse_dynamics.eval()
+    return inverse_dynamics.eval(), seconds
 
 
 def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> FeasibleSet:
@@ -151,7 +160,6 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
             raise ValueError(f"{out} holds a run with a different config; use another --out")
     write_json(config_path, config.as_dict())
     torch.manual_seed(config.seed)
-    started = time.time()
 
     data = training_windows(config)
     windows, returns, is_expert = data.windows, data.returns, data.is_expert
@@ -173,7 +181,10 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         batch = x_all[torch.randint(0, len(x_all), (config.batch_size,), generator=generator)]
         return diffusion.loss(batch, batch[:, 0, :obs_dim], generator=generator)
 
-    _train_model("diffusion", diffusion, diffusion_loss, config.diffusion_steps, config, out / "diffusion.pt", progress)
+    seconds: dict[str, float | None] = {}  # wall-clock per phase, summed over resumed processes
+    seconds["diffusion"] = _train_model(
+        "diffusion", diffusion, diffusion_loss, config.diffusion_steps, config, out / "diffusion.pt", progress
+    )
 
     value = ValueModel(obs_dim + act_dim, H, config.diffusion.width, config.diffusion.multipliers)
 
@@ -181,8 +192,10 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         idx = torch.randint(0, len(x_all), (config.batch_size,), generator=generator)
         return value_loss(value, diffusion.q_sample, diffusion.n_steps, x_all[idx], targets[idx], generator)
 
-    _train_model("value", value, reward_loss, config.value_steps, config, out / "value.pt", progress)
-    train_inverse_dynamics(config, x_all, obs_dim, act_dim, out / "inverse_dynamics.pt", progress)
+    seconds["value"] = _train_model("value", value, reward_loss, config.value_steps, config, out / "value.pt", progress)
+    _, seconds["inverse_dynamics"] = train_inverse_dynamics(
+        config, x_all, obs_dim, act_dim, out / "inverse_dynamics.pt", progress
+    )
     diffusion.eval()
     value.eval()
 
@@ -201,6 +214,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
     # phi's initial weights must not depend on which models this process trained
     # (a resumed run skips the training), so the global RNG is reseeded here.
     torch.manual_seed(config.seed)
+    exploring = time.time()
     found = explore(
         diffusion,
         experts,
@@ -211,6 +225,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         progress=progress,
         on_member=record,
     )
+    seconds["exploration"] = round(time.time() - exploring, 1)  # not checkpointed: always this process's
     found.save(found_dir, kwargs)
     # Data efficiency (paper Fig. 6): (s, a) pairs the gradient steps consumed until
     # the first accepted constraint (generated plans are not data and do not count).
@@ -230,7 +245,10 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
             "seed": config.seed,
             "obs_dim": obs_dim,
             "act_dim": act_dim,
-            "wall_clock_s": round(time.time() - started, 1),
+            # Training + exploration, over every process that worked on the run; None when
+            # a model's checkpoint predates the timing record (see "wall_clock_by_phase_s").
+            "wall_clock_s": None if None in seconds.values() else round(sum(seconds.values()), 1),
+            "wall_clock_by_phase_s": seconds,
             "training_windows": int(len(windows)),
             "expert_windows": int(is_expert.sum()),
             "state_action_pairs": data.state_action_pairs,

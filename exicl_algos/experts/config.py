@@ -36,7 +36,8 @@ class ExpertConfig:
     margin_penalty: float = 0.0  # locomotion: reward -= this * max(0, gauge - margin_start * limit) (0 = off)
     margin_start: float = 0.5  # fraction of the constraint's limit where that penalty starts
     alive_bonus: float = 0.0  # training only: added to every step's reward, so ending an episode early costs (0 = off)
-    warm_start_episodes: int = 0  # PointMaze: behaviour-clone this many scripted safe-route episodes first (0 = off)
+    crash_penalty: float = 0.0  # highway, training only: subtracted from the reward on a crash (0 = off)
+    warm_start_episodes: int = 0  # PointMaze, Highway: behaviour-clone this many scripted-expert episodes first (0 = off)
     checkpoint_every: int = 50_000  # steps between resumable checkpoints
     seed: int = 0  # seed of everything
 
@@ -115,17 +116,23 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
             margin_penalty=0.25,
             alive_bonus=2.0,
         ),
+        # Highway: 500k steps of PPO-Lag from scratch never learned to brake (crash rate
+        # 0.98, gamma 0.99; 0.65 with gamma 0.95 at 300k). Now it starts from a clone of
+        # the scripted lane keeper and a crash costs 10 more during training.
         ExpertConfig(
             "ExICL/Highway-SpeedLimit-v0",
-            total_timesteps=500_000,
+            total_timesteps=150_000,
             cost_limit=0.0,
             lambda_lr=0.01,
             lambda_max=5.0,
             n_envs=4,
             n_steps=256,
             batch_size=256,
-            gamma=0.99,  # 0.95 (300k steps) crashed in 0.65 of episodes: a crash 20+ steps ahead hardly counted
+            gamma=0.99,
             net_arch=(128, 128),
+            log_std_init=-2.0,
+            crash_penalty=10.0,
+            warm_start_episodes=30,
             checkpoint_every=25_000,
         ),
     ]

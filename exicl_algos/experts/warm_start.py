@@ -1,13 +1,14 @@
-"""Warm start for PointMaze experts: behaviour-clone the scripted safe route into the
-PPO-Lagrangian policy before training.
+"""Warm start for experts: behaviour-clone a scripted driver into the PPO-Lagrangian
+policy before training.
 
 On 2Walls, PPO-Lag from scratch either cuts through the walls (a low lambda cap:
 the shortcut saves most of the route) or, with a higher cap, learns to avoid all
-risk and never reaches the goal (``datasets/experts`` notes). Starting from a
-policy that already follows the safe route removes the exploration problem; PPO-Lag
-then only has to keep it safe and make it fast. The clone is fitted to the
-controller's clean actions on states visited with exploration noise (so it also
-knows how to get back to the route).
+risk and never reaches the goal (``datasets/experts`` notes). On Highway it never
+learned to brake or change lanes: 500k steps gave a policy that crashed in 98% of
+its episodes. Starting from a policy that already drives safely removes the
+exploration problem; PPO-Lag then only has to keep it safe and make it better.
+The clone is fitted to the controller's clean actions on states visited with
+exploration noise (so it also knows how to get back on track).
 """
 
 from __future__ import annotations
@@ -16,16 +17,35 @@ import gymnasium
 import numpy as np
 import torch
 
-from exicl_envs.scripted import WaypointController
+from tqdm import tqdm
+
+from exicl_envs.registry import get_entry
+from exicl_envs.scripted import LaneKeepingController, WaypointController
 
 
-def scripted_route_pairs(env_id: str, maze: str, episodes: int, noise: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(observations, clean controller actions) from noisy rollouts of the safe-route controller."""
+HIGHWAY_WARM_START_SPEED = 35.0  # m/s: cruise speed of the scripted highway driver, a margin under the limit
+
+
+def scripted_expert(env_id: str):
+    """The scripted safe policy of ``env_id`` that a warm start clones."""
+    entry = get_entry(env_id)
+    if entry.suite == "pointmaze":
+        return WaypointController.safe_route(entry.kwargs["maze"])
+    if entry.suite == "highway":
+        # Lane keeping only: the overtaking decisions hang on the controller's memory of
+        # the lane it is heading for, which an MLP clone of obs -> action cannot see
+        # (cloned with lane changes, the policy crashed in 0.4 of its episodes).
+        return LaneKeepingController(target_speed=HIGHWAY_WARM_START_SPEED, lane_changes=False)
+    raise ValueError(f"{env_id}: no scripted expert to warm-start from (PointMaze and Highway have one); set warm_start_episodes=0")
+
+
+def scripted_pairs(env_id: str, episodes: int, noise: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(observations, clean controller actions) from noisy rollouts of ``env_id``'s scripted expert."""
     env = gymnasium.make(env_id)
-    controller = WaypointController.safe_route(maze)
+    controller = scripted_expert(env_id)
     rng = np.random.default_rng(seed)
     observations, actions = [], []
-    for k in range(episodes):
+    for k in tqdm(range(episodes), desc=f"warm start {env_id}", unit="episode"):
         controller.reset()
         obs, _ = env.reset(seed=seed + k)
         while True:
