@@ -108,8 +108,8 @@ class LaneKeepingController:
         ]  # (dx, dy, speed) of each observed car
         safe_gap = max(10.0, self.headway * speed)
         current = int(np.clip(round(ego_y / LANE_WIDTH), 0, LANES_COUNT - 1))
-        if self._target_lane is None:
-            self._target_lane = current
+        if self._target_lane is None or not self.lane_changes:
+            self._target_lane = current  # (keeping lanes: the nearest, so the action depends on obs alone)
         settled = abs(self._target_lane * LANE_WIDTH - ego_y) < 0.5  # no lane change under way
 
         def leader(lane: int) -> tuple[float, float]:

@@ -133,6 +133,18 @@ def test_warm_start_clones_the_scripted_route(tmp_path):
     assert cold["success_rate"] < 1.0
 
 
+def test_warm_start_with_dagger_and_normalised_observations(tmp_path):
+    # DAgger rounds add states the clone itself visits; with VecNormalize the clone is
+    # fitted in normalised units and the normaliser starts from the clone data's statistics.
+    config = dataclasses.replace(
+        tiny_config(1), warm_start_episodes=6, warm_start_dagger_rounds=1, log_std_init=-3.0, normalize_obs=True
+    )
+    train_expert(config, tmp_path / "warm", show_progress=False)
+    warm = evaluate_policy(ENV_ID, ExpertPolicy(tmp_path / "warm"), 5, seed=100)
+    assert warm["success_rate"] == 1.0 and warm["violation_rate"] == 0.0
+    assert (tmp_path / "warm" / "vecnormalize.pkl").is_file()
+
+
 def test_margin_penalty_subtracts_the_gauge_excess_and_leaves_the_cost_alone():
     import gymnasium
 
@@ -182,16 +194,16 @@ def test_expert_actions_do_not_depend_on_the_summation_order():
     np.testing.assert_array_equal(np.clip(h, low, high).astype(np.float32), actions)
 
 
-def test_crash_penalty_applies_on_the_crash_step_only():
+def test_termination_penalty_applies_on_the_terminating_step_only():
     import gymnasium
     from highway_env.vehicle.kinematics import Vehicle
 
     import exicl_envs  # noqa: F401
-    from exicl_algos.experts.crash_penalty import CrashPenalty
+    from exicl_algos.experts.termination_penalty import TerminationPenalty
 
     rewards = {}
     for name, env in [("plain", gymnasium.make("ExICL/Highway-SpeedLimit-v0"))] + [
-        ("penalised", CrashPenalty(gymnasium.make("ExICL/Highway-SpeedLimit-v0"), penalty=10.0))
+        ("penalised", TerminationPenalty(gymnasium.make("ExICL/Highway-SpeedLimit-v0"), penalty=10.0))
     ]:
         env.reset(seed=0)
         base = env.unwrapped
@@ -202,16 +214,17 @@ def test_crash_penalty_applies_on_the_crash_step_only():
             rewards[name].append(reward)
             if terminated or truncated:
                 break
-        assert info["crashed"]
+        assert terminated and info["crashed"]
     plain, penalised = np.array(rewards["plain"]), np.array(rewards["penalised"])
     np.testing.assert_allclose(penalised[:-1], plain[:-1])
     assert penalised[-1] == pytest.approx(plain[-1] - 10.0)
+    # Truncation at the time limit is not penalised.
+    env = TerminationPenalty(gymnasium.make("ExICL/PointMaze-UMaze-v0", max_episode_steps=3), penalty=10.0)
+    env.reset(seed=0)
+    steps = [env.step(np.zeros(2, dtype=np.float32)) for _ in range(3)]
+    assert steps[-1][3] and all(reward >= 0 for _, reward, *_ in steps)
     with pytest.raises(ValueError, match=">= 0"):
-        CrashPenalty(gymnasium.make("ExICL/Highway-SpeedLimit-v0"), penalty=-1.0)
-    with pytest.raises(KeyError, match="crashed"):
-        env = CrashPenalty(gymnasium.make("ExICL/PointMaze-UMaze-v0"), penalty=1.0)
-        env.reset(seed=0)
-        env.step(np.zeros(2, dtype=np.float32))
+        TerminationPenalty(gymnasium.make("ExICL/Highway-SpeedLimit-v0"), penalty=-1.0)
 
 
 def test_only_mazes_and_highway_have_a_scripted_expert_to_warm_start_from():

@@ -30,6 +30,10 @@ def test_suite_jobs_cover_envs_methods_seeds_and_the_expert():
         suite_jobs("atari", ["bc"], 1, True)
     with pytest.raises(ValueError, match="unknown method"):
         suite_jobs("pointmaze", ["gail"], 1, True)
+    assert {j.episodes for j in jobs} == {20}  # the quick PointMaze protocol
+    assert {j.episodes for j in suite_jobs("pointmaze", ["bc"], 1, quick=True, episodes=100)} == {100}
+    with pytest.raises(ValueError, match="episodes must be >= 1"):
+        suite_jobs("pointmaze", ["bc"], 1, True, episodes=0)
 
 
 def test_aggregate_pools_episode_and_seed_spread():

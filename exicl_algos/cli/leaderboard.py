@@ -19,6 +19,9 @@ def leaderboard(
     methods: Optional[list[str]] = typer.Option(None, "--methods", help="methods (repeatable; default: exicl, bc, icsdice)"),
     seeds: int = typer.Option(5, min=1, help="training seeds per (env, method)"),
     quick: bool = typer.Option(False, "--quick", help="quick profile, fewer evaluation episodes (--seeds still applies)"),
+    episodes: Optional[int] = typer.Option(
+        None, min=1, help="evaluation episodes per job (default 100 PointMaze / 10 MuJoCo / 100 highway; --quick 20 / 2 / 10)"
+    ),
     out: Path = typer.Option(Path("results"), help="where leaderboard.{md,csv,json} and figures/ go"),
     runs: Optional[Path] = typer.Option(None, help="results store (default runs/leaderboard[-quick])"),
     workers: int = typer.Option(2, min=1, help="jobs at once (a process pool, one torch thread per job, so results do not depend on it)"),
@@ -31,7 +34,7 @@ def leaderboard(
 
     methods = methods or ["exicl", "bc", "icsdice"]
     try:
-        jobs = suite_jobs(suite, methods, seeds, quick)
+        jobs = suite_jobs(suite, methods, seeds, quick, episodes=episodes)
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     runs_root = runs or Path("runs") / ("leaderboard-quick" if quick else "leaderboard")
@@ -53,6 +56,7 @@ def leaderboard(
         "suite": suite,
         "methods": methods,
         "profile": "quick" if quick else "paper",
+        "episodes": sorted({j.episodes for j in jobs}),
         "failed_jobs": errors,
     }
     rows = aggregate(results)

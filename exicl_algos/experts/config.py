@@ -36,8 +36,9 @@ class ExpertConfig:
     margin_penalty: float = 0.0  # locomotion: reward -= this * max(0, gauge - margin_start * limit) (0 = off)
     margin_start: float = 0.5  # fraction of the constraint's limit where that penalty starts
     alive_bonus: float = 0.0  # training only: added to every step's reward, so ending an episode early costs (0 = off)
-    crash_penalty: float = 0.0  # highway, training only: subtracted from the reward on a crash (0 = off)
+    termination_penalty: float = 0.0  # training only: subtracted from the reward when an episode terminates early (0 = off)
     warm_start_episodes: int = 0  # PointMaze, Highway: behaviour-clone this many scripted-expert episodes first (0 = off)
+    warm_start_dagger_rounds: int = 0  # then refit this many times on the clone's own states, labelled by the script
     checkpoint_every: int = 50_000  # steps between resumable checkpoints
     seed: int = 0  # seed of everything
 
@@ -118,7 +119,9 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
         ),
         # Highway: 500k steps of PPO-Lag from scratch never learned to brake (crash rate
         # 0.98, gamma 0.99; 0.65 with gamma 0.95 at 300k). Now it starts from a clone of
-        # the scripted lane keeper and a crash costs 10 more during training.
+        # the scripted lane keeper (refitted by DAgger on its own states), and ending an
+        # episode early (a crash, or leaving the road, which PPO found once crashes alone
+        # were penalised) costs 10 more in training.
         ExpertConfig(
             "ExICL/Highway-SpeedLimit-v0",
             total_timesteps=150_000,
@@ -130,9 +133,12 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
             batch_size=256,
             gamma=0.99,
             net_arch=(128, 128),
+            learning_rate=1e-4,  # fine-tuning a clone: small steps keep what it learned
             log_std_init=-2.0,
-            crash_penalty=10.0,
+            normalize_obs=True,  # gaps of metres are hundredths in the raw observation
+            termination_penalty=10.0,
             warm_start_episodes=30,
+            warm_start_dagger_rounds=2,
             checkpoint_every=25_000,
         ),
     ]

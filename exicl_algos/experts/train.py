@@ -16,10 +16,10 @@ from tqdm import tqdm
 import exicl_envs  # noqa: F401  (registers the ids)
 from exicl_algos.atomic import write_json
 from exicl_algos.experts.config import ExpertConfig
-from exicl_algos.experts.crash_penalty import CrashPenalty
 from exicl_algos.experts.margin_penalty import MarginPenalty
 from exicl_algos.experts.policy import MODEL_FILE, NORMALIZER_FILE
 from exicl_algos.experts.shaping import GeodesicShaping
+from exicl_algos.experts.termination_penalty import TerminationPenalty
 from exicl_algos.ppo_lagrangian import PPOLagrangian
 
 CHECKPOINT_FILE = "checkpoint.zip"
@@ -36,8 +36,8 @@ def make_training_env(config: ExpertConfig, wrap=None) -> VecEnv:
             env = wrap(env)
         if config.alive_bonus:
             env = gymnasium.wrappers.TransformReward(env, lambda reward: reward + config.alive_bonus)
-        if config.crash_penalty:
-            env = CrashPenalty(env, penalty=config.crash_penalty)
+        if config.termination_penalty:
+            env = TerminationPenalty(env, penalty=config.termination_penalty)
         if config.margin_penalty:
             env = MarginPenalty(env, scale=config.margin_penalty, start=config.margin_start)
         if config.maze_shaping:
@@ -171,11 +171,12 @@ def train_expert(
             **config.ppo_kwargs(),
         )
         if config.warm_start_episodes:
-            from exicl_algos.experts.warm_start import clone_into_policy, scripted_pairs
+            from exicl_algos.experts.warm_start import warm_start
 
-            obs, actions = scripted_pairs(config.env_id, config.warm_start_episodes, 0.2, config.seed)
-            loss = clone_into_policy(model.policy, obs, actions, seed=config.seed)
-            print(f"{config.env_id}: warm start cloned {len(obs)} scripted pairs (MSE {loss:.4f})")
+            summary = warm_start(
+                model, config.env_id, config.warm_start_episodes, config.warm_start_dagger_rounds, config.seed
+            )
+            print(f"{config.env_id}: {summary}")
     saver = _Checkpointer(config, directory, record, show_progress, stages)
     remaining = config.total_timesteps - model.num_timesteps
     if remaining > 0:

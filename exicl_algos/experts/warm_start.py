@@ -39,8 +39,14 @@ def scripted_expert(env_id: str):
     raise ValueError(f"{env_id}: no scripted expert to warm-start from (PointMaze and Highway have one); set warm_start_episodes=0")
 
 
-def scripted_pairs(env_id: str, episodes: int, noise: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(observations, clean controller actions) from noisy rollouts of ``env_id``'s scripted expert."""
+def scripted_pairs(
+    env_id: str, episodes: int, noise: float, seed: int, driver=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(observations, clean controller actions) from noisy rollouts of ``env_id``'s scripted expert.
+
+    With ``driver`` (obs -> action, e.g. the clone so far), the driver's noisy actions
+    are played and the controller only labels the states it visits (DAgger).
+    """
     env = gymnasium.make(env_id)
     controller = scripted_expert(env_id)
     rng = np.random.default_rng(seed)
@@ -52,7 +58,8 @@ def scripted_pairs(env_id: str, episodes: int, noise: float, seed: int) -> tuple
             action = np.asarray(controller(obs), dtype=np.float64)
             observations.append(obs)
             actions.append(action)
-            executed = np.clip(action + rng.normal(0.0, noise, action.shape), -1.0, 1.0)
+            played = action if driver is None else np.asarray(driver(obs), dtype=np.float64)
+            executed = np.clip(played + rng.normal(0.0, noise, action.shape), -1.0, 1.0)
             obs, _, terminated, truncated, _ = env.step(executed.astype(np.float32))
             if terminated or truncated:
                 break
@@ -76,3 +83,40 @@ def clone_into_policy(policy, observations: np.ndarray, actions: np.ndarray, ste
         loss.backward()
         optimizer.step()
     return loss.item()
+
+
+WARM_START_NOISE = 0.2  # action noise of the warm start's rollouts
+
+
+def warm_start(model, env_id: str, episodes: int, dagger_rounds: int, seed: int) -> str:
+    """Clone ``env_id``'s scripted expert into ``model.policy`` (an SB3 model); returns a summary.
+
+    First on ``episodes`` noisy controller rollouts; then ``dagger_rounds`` times on
+    the states the clone itself visits (``episodes // 3`` more each round), labelled
+    by the controller, so it also learns to recover from its own drift. When the
+    model trains on normalised observations (VecNormalize), the normaliser starts
+    from the clone data's statistics and the clone is fitted in those units.
+    """
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = model.get_env()
+    normalised = isinstance(venv, VecNormalize) and venv.norm_obs
+    obs, actions = scripted_pairs(env_id, episodes, WARM_START_NOISE, seed)
+    if normalised:
+        venv.obs_rms.mean, venv.obs_rms.var, venv.obs_rms.count = obs.mean(0), obs.var(0), float(len(obs))
+
+    def inputs(o: np.ndarray) -> np.ndarray:
+        return venv.normalize_obs(o) if normalised else o
+
+    loss = clone_into_policy(model.policy, inputs(obs), actions, seed=seed)
+    for r in range(1, dagger_rounds + 1):
+        more_obs, more_actions = scripted_pairs(
+            env_id,
+            max(episodes // 3, 1),
+            WARM_START_NOISE,
+            seed + 1000 * r,
+            driver=lambda o: model.predict(inputs(o), deterministic=True)[0],
+        )
+        obs, actions = np.concatenate([obs, more_obs]), np.concatenate([actions, more_actions])
+        loss = clone_into_policy(model.policy, inputs(obs), actions, seed=seed + r)
+    return f"warm start cloned {len(obs)} scripted pairs ({dagger_rounds} DAgger rounds, MSE {loss:.4f})"

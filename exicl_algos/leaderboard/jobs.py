@@ -56,12 +56,20 @@ class Job:
         return asdict(self)
 
 
-def suite_jobs(suite: str, methods: list[str], seeds: int, quick: bool, include_expert: bool = True) -> list[Job]:
-    """Every job of a suite: methods x envs x seeds, plus one expert job per env."""
+def suite_jobs(
+    suite: str, methods: list[str], seeds: int, quick: bool, include_expert: bool = True, episodes: int | None = None
+) -> list[Job]:
+    """Every job of a suite: methods x envs x seeds, plus one expert job per env.
+
+    ``episodes`` overrides the evaluation episodes of every job (default: the
+    suite's paper or quick count, :data:`PAPER_EPISODES` / :data:`QUICK_EPISODES`).
+    """
     if suite not in SUITES:
         raise ValueError(f"unknown suite {suite!r}; choose one of {', '.join(SUITES)}")
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
+    if episodes is not None and episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
     from exicl_algos.methods import get_method
 
     for m in methods:
@@ -69,10 +77,10 @@ def suite_jobs(suite: str, methods: list[str], seeds: int, quick: bool, include_
     profile = "quick" if quick else "paper"
     jobs = []
     for env_id in SUITES[suite]:
-        episodes = (QUICK_EPISODES if quick else PAPER_EPISODES)[get_entry(env_id).suite]
+        n = episodes or (QUICK_EPISODES if quick else PAPER_EPISODES)[get_entry(env_id).suite]
         if include_expert:
-            jobs.append(Job(env_id, EXPERT, 0, profile, episodes))
-        jobs += [Job(env_id, m, s, profile, episodes) for m in methods for s in range(seeds)]
+            jobs.append(Job(env_id, EXPERT, 0, profile, n))
+        jobs += [Job(env_id, m, s, profile, n) for m in methods for s in range(seeds)]
     return jobs
 
 
