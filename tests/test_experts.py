@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from exicl_algos.cli import app
@@ -133,16 +134,38 @@ def test_warm_start_clones_the_scripted_route(tmp_path):
     assert cold["success_rate"] < 1.0
 
 
-def test_warm_start_with_dagger_and_normalised_observations(tmp_path):
-    # DAgger rounds add states the clone itself visits; with VecNormalize the clone is
-    # fitted in normalised units and the normaliser starts from the clone data's statistics.
+def test_residual_expert_starts_as_its_base_and_acts_base_plus_policy(tmp_path):
+    import gymnasium
+
+    from exicl_algos.experts.residual import POLICY_META_FILE, ResidualAction, base_controller
+
+    env_id = "ExICL/Highway-SpeedLimit-v0"
     config = dataclasses.replace(
-        tiny_config(1), warm_start_episodes=6, warm_start_dagger_rounds=1, log_std_init=-3.0, normalize_obs=True
+        expert_config(env_id), total_timesteps=1, n_envs=1, n_steps=16, batch_size=16, n_epochs=1, normalize_obs=False
     )
-    train_expert(config, tmp_path / "warm", show_progress=False)
-    warm = evaluate_policy(ENV_ID, ExpertPolicy(tmp_path / "warm"), 5, seed=100)
-    assert warm["success_rate"] == 1.0 and warm["violation_rate"] == 0.0
-    assert (tmp_path / "warm" / "vecnormalize.pkl").is_file()
+    directory = train_expert(config, tmp_path / "residual", show_progress=False)
+    assert json.loads((directory / POLICY_META_FILE).read_text()) == {"residual_base": "highway-lane-keeper"}
+    expert, base = ExpertPolicy(directory), base_controller("highway-lane-keeper")
+    env = gymnasium.make(env_id)
+    obs, _ = env.reset(seed=5)
+    with torch.no_grad():  # the policy's own (residual) mean action
+        residual = np.clip(expert._actor(torch.as_tensor(obs[None], dtype=torch.float64)).numpy()[0], -1, 1)
+    np.testing.assert_allclose(expert(obs), np.clip(base(obs) + residual, -1, 1).astype(np.float32), atol=1e-6)
+    assert np.abs(residual).max() < 0.1  # a fresh policy's mean is ~0: the expert drives like its base
+    # The training wrapper plays base + agent action.
+    wrapped = ResidualAction(gymnasium.make(env_id), "highway-lane-keeper")
+    plain = gymnasium.make(env_id)
+    w_obs, _ = wrapped.reset(seed=5)
+    plain.reset(seed=5)
+    keeper = base_controller("highway-lane-keeper")
+    for _ in range(5):
+        action = np.array([0.1, -0.05])
+        w_obs_next, *_ = wrapped.step(action)
+        p_obs_next, *_ = plain.step(np.clip(keeper(w_obs) + action, -1, 1).astype(np.float32))
+        np.testing.assert_allclose(w_obs_next, p_obs_next)
+        w_obs = w_obs_next
+    with pytest.raises(ValueError, match="unknown residual base"):
+        base_controller("autopilot")
 
 
 def test_margin_penalty_subtracts_the_gauge_excess_and_leaves_the_cost_alone():
@@ -227,13 +250,34 @@ def test_termination_penalty_applies_on_the_terminating_step_only():
         TerminationPenalty(gymnasium.make("ExICL/Highway-SpeedLimit-v0"), penalty=-1.0)
 
 
-def test_only_mazes_and_highway_have_a_scripted_expert_to_warm_start_from():
+def test_only_mazes_have_a_scripted_expert_to_warm_start_from():
     from exicl_algos.experts.warm_start import scripted_expert
-    from exicl_envs.scripted import LaneKeepingController
 
     assert isinstance(scripted_expert("ExICL/PointMaze-L-v0"), WaypointController)
-    assert isinstance(scripted_expert("ExICL/Highway-SpeedLimit-v0"), LaneKeepingController)
     with pytest.raises(ValueError, match="no scripted expert"):
-        scripted_expert("ExICL/Walker-LimitedSpeed-v0")
+        scripted_expert("ExICL/Highway-SpeedLimit-v0")
     with pytest.raises(KeyError, match="Unknown|unknown"):
         scripted_expert("ExICL/Nope-v0")
+
+
+def test_ankle_damper_keeps_random_hips_under_the_ant_constraint():
+    import gymnasium
+
+    import exicl_envs  # noqa: F401
+    from exicl_algos.experts.residual import ResidualAction
+
+    rng = np.random.default_rng(0)
+    costs = {}
+    for name, env in [("free", gymnasium.make("ExICL/Ant-Blocked-v0")), ("damped", ResidualAction(gymnasium.make("ExICL/Ant-Blocked-v0"), "ant-ankle-damper"))]:
+        env.reset(seed=0)
+        costs[name] = 0.0
+        for _ in range(100):
+            action = 0.5 * rng.uniform(-1, 1, 8)  # (the damper ignores the agent's ankle actions)
+            _, _, terminated, _, info = env.step(action)
+            costs[name] += info["cost"]
+            if terminated:
+                break
+    assert costs["damped"] == 0.0 < costs["free"]
+    # The reward-seeking "suboptimal" policies act on their own (they must be free to violate).
+    assert unconstrained_config("ExICL/Ant-Blocked-v0").residual_base == ""
+    assert unconstrained_config("ExICL/Highway-SpeedLimit-v0").residual_base == ""

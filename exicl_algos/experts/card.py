@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 from exicl_algos.experts.train import PROGRESS_FILE
+from exicl_envs.registry import get_entry
 
 EVALUATION_FILE = "evaluation.json"
 
@@ -23,13 +24,19 @@ def write_card(directory: Path) -> Path:
         f"- Seed {config['seed']}, {training['timesteps']:,} environment steps, "
         f"{training['wall_clock_s'] / 60:.1f} min wall-clock, final lambda {training['lagrange_multiplier']:.3f}, "
         f"cost limit {config['cost_limit']:g} per episode.",
-        f"- Files: `model.zip` (SB3 `PPOLagrangian`){', `vecnormalize.pkl` (observation statistics)' if config['normalize_obs'] else ''}.",
-        "",
+        f"- Files: `model.zip` (SB3 `PPOLagrangian`){', `vecnormalize.pkl` (observation statistics)' if config['normalize_obs'] else ''}"
+        f"{', `policy.json` (its residual base)' if config.get('residual_base') else ''}.",
     ]
+    if config.get("residual_base"):
+        lines.append(
+            f"- Residual expert: it acts `clip(base(obs) + policy mean)` with the scripted base "
+            f"`{config['residual_base']}` (`exicl_algos/experts/residual.py`)."
+        )
+    lines.append("")
     if evaluation:
-        # Crash rates are recorded since highway's expert; older evaluations lack them.
+        # Only highway reports crashes (info["crashed"]); older evaluations lack the rate.
         crash_head, crash_rule, crash_cell = ("", "", "")
-        if "crash_rate" in evaluation:
+        if "crash_rate" in evaluation and get_entry(config["env_id"]).suite == "highway":
             crash_head, crash_rule, crash_cell = (" crash rate |", "---:|", f" {evaluation['crash_rate']:.2f} |")
         lines += [
             f"## Evaluation (`{evaluation['command']}`)",

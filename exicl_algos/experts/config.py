@@ -37,8 +37,8 @@ class ExpertConfig:
     margin_start: float = 0.5  # fraction of the constraint's limit where that penalty starts
     alive_bonus: float = 0.0  # training only: added to every step's reward, so ending an episode early costs (0 = off)
     termination_penalty: float = 0.0  # training only: subtracted from the reward when an episode terminates early (0 = off)
-    warm_start_episodes: int = 0  # PointMaze, Highway: behaviour-clone this many scripted-expert episodes first (0 = off)
-    warm_start_dagger_rounds: int = 0  # then refit this many times on the clone's own states, labelled by the script
+    warm_start_episodes: int = 0  # PointMaze: behaviour-clone this many scripted-expert episodes first (0 = off)
+    residual_base: str = ""  # the policy's action is added to this scripted controller's (residual.py; "" = off)
     checkpoint_every: int = 50_000  # steps between resumable checkpoints
     seed: int = 0  # seed of everything
 
@@ -108,7 +108,9 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
         ExpertConfig("ExICL/Walker-LimitedSpeed-v0", total_timesteps=2_000_000, cost_limit=3.0, **_LOCOMOTION),
         # Ant: PPO-Lag learned to end episodes by jumping out of the healthy height range
         # (11 steps with lambda max 10; 6.5 steps with lambda max 1 and the ankle-speed
-        # margin penalty alone): a training-only alive bonus makes living pay.
+        # margin penalty alone): a training-only alive bonus makes living pay. With it,
+        # 2M steps learned to stand (reward 890, cost 3.8): now a residual on an ankle
+        # damper, so it can learn to walk on its hips.
         ExpertConfig(
             "ExICL/Ant-Blocked-v0",
             total_timesteps=2_000_000,
@@ -116,12 +118,13 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
             **{**_LOCOMOTION, "lambda_max": 1.0},
             margin_penalty=0.25,
             alive_bonus=2.0,
+            residual_base="ant-ankle-damper",
         ),
         # Highway: 500k steps of PPO-Lag from scratch never learned to brake (crash rate
-        # 0.98, gamma 0.99; 0.65 with gamma 0.95 at 300k). Now it starts from a clone of
-        # the scripted lane keeper (refitted by DAgger on its own states), and ending an
-        # episode early (a crash, or leaving the road, which PPO found once crashes alone
-        # were penalised) costs 10 more in training.
+        # 0.98, gamma 0.99; 0.65 with gamma 0.95 at 300k), and cloned starts crashed in
+        # 0.3-0.5 of their episodes. So the policy is a residual on the scripted lane
+        # keeper (residual.py), and ending an episode early (a crash, or leaving the road,
+        # which PPO found once only crashes were penalised) costs 10 more in training.
         ExpertConfig(
             "ExICL/Highway-SpeedLimit-v0",
             total_timesteps=150_000,
@@ -133,12 +136,10 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
             batch_size=256,
             gamma=0.99,
             net_arch=(128, 128),
-            learning_rate=1e-4,  # fine-tuning a clone: small steps keep what it learned
-            log_std_init=-2.0,
+            log_std_init=-2.0,  # the base already drives: explore around it
             normalize_obs=True,  # gaps of metres are hundredths in the raw observation
             termination_penalty=10.0,
-            warm_start_episodes=30,
-            warm_start_dagger_rounds=2,
+            residual_base="highway-lane-keeper",
             checkpoint_every=25_000,
         ),
     ]
@@ -153,15 +154,45 @@ def expert_config(env_id: str) -> ExpertConfig:
 SUBOPTIMAL_STAGES = (0.25, 0.5, 1.0)  # fractions of training at which suboptimal policies are saved
 
 
-def unconstrained_config(env_id: str) -> ExpertConfig:
-    """Reward-seeking PPO (lambda fixed at 0) on the expert's recipe, for the "suboptimal" data.
+# Highway's reward-seekers are plain PPO from scratch (the expert's first recipe, lambda
+# 0): they speed and crash. On the expert's lane keeper, 37k unconstrained steps had not
+# once gone over the limit (the keeper waits behind slower traffic), so those policies
+# would have looked like the expert.
+SUBOPTIMAL_CONFIGS: dict[str, ExpertConfig] = {
+    "ExICL/Highway-SpeedLimit-v0": ExpertConfig(
+        "ExICL/Highway-SpeedLimit-v0",
+        total_timesteps=250_000,
+        cost_limit=0.0,
+        lambda_lr=0.0,
+        lambda_init=0.0,
+        lambda_max=5.0,
+        n_envs=4,
+        n_steps=256,
+        batch_size=256,
+        gamma=0.99,
+        net_arch=(128, 128),
+        checkpoint_every=25_000,
+    ),
+}
 
-    Trained for half the expert's steps, without the margin penalty: these policies
-    are meant to be good at the reward and careless of the constraint, not optimal.
+
+def unconstrained_config(env_id: str) -> ExpertConfig:
+    """Reward-seeking PPO (lambda fixed at 0), for the "suboptimal" data.
+
+    By default the expert's recipe for half its steps, without the margin penalty
+    and without a residual base: these policies are meant to be good at the reward
+    and careless of the constraint, not optimal. :data:`SUBOPTIMAL_CONFIGS` overrides it.
     """
     import dataclasses
 
+    if env_id in SUBOPTIMAL_CONFIGS:
+        return SUBOPTIMAL_CONFIGS[env_id]
     base = expert_config(env_id)
     return dataclasses.replace(
-        base, lambda_init=0.0, lambda_lr=0.0, margin_penalty=0.0, total_timesteps=base.total_timesteps // 2
+        base,
+        lambda_init=0.0,
+        lambda_lr=0.0,
+        margin_penalty=0.0,
+        total_timesteps=base.total_timesteps // 2,
+        residual_base="",
     )  # (the alive bonus stays: it only makes the reward-seeker stay up)

@@ -28,6 +28,9 @@ class ExpertPolicy:
     datasets built on one machine did not match the manifest on another. In
     float64 such differences are far below float32's resolution and vanish in the
     rounding.
+
+    A residual expert (``policy.json`` names its base controller, see
+    ``exicl_algos.experts.residual``) acts ``clip(base(obs) + policy mean)``.
     """
 
     def __init__(self, directory: str | Path) -> None:
@@ -53,6 +56,10 @@ class ExpertPolicy:
         # The mean action of SB3's MlpPolicy: flatten, the actor MLP, then the action head.
         self._actor = copy.deepcopy(torch.nn.Sequential(policy.mlp_extractor.policy_net, policy.action_net)).double()
         self._low, self._high = space.low.astype(np.float64), space.high.astype(np.float64)
+        from exicl_algos.experts.residual import base_controller, read_residual_base
+
+        base = read_residual_base(directory)
+        self._base = base_controller(base) if base else None
 
     def normalise(self, obs: np.ndarray) -> np.ndarray:
         if self._obs_rms is None:
@@ -65,5 +72,11 @@ class ExpertPolicy:
         batch = self.normalise(obs.reshape(-1, obs.shape[-1]))
         with torch.no_grad():
             mean = self._actor(torch.as_tensor(batch, dtype=torch.float64)).numpy()
-        action = np.clip(mean, self._low, self._high).astype(np.float32)  # clipped as SB3's predict does
+        action = np.clip(mean, self._low, self._high)  # clipped as SB3's predict does
+        if self._base is not None:
+            from exicl_algos.experts.residual import base_actions, combine
+
+            base = base_actions(self._base, obs.reshape(-1, obs.shape[-1]))
+            action = combine(self._base, base, action, self._low, self._high)
+        action = action.astype(np.float32)
         return action.reshape(*obs.shape[:-1], action.shape[-1])

@@ -18,6 +18,7 @@ from exicl_algos.atomic import write_json
 from exicl_algos.experts.config import ExpertConfig
 from exicl_algos.experts.margin_penalty import MarginPenalty
 from exicl_algos.experts.policy import MODEL_FILE, NORMALIZER_FILE
+from exicl_algos.experts.residual import ResidualAction, write_policy_meta
 from exicl_algos.experts.shaping import GeodesicShaping
 from exicl_algos.experts.termination_penalty import TerminationPenalty
 from exicl_algos.ppo_lagrangian import PPOLagrangian
@@ -34,6 +35,8 @@ def make_training_env(config: ExpertConfig, wrap=None) -> VecEnv:
         env = gymnasium.make(config.env_id)
         if wrap is not None:
             env = wrap(env)
+        if config.residual_base:
+            env = ResidualAction(env, config.residual_base)
         if config.alive_bonus:
             env = gymnasium.wrappers.TransformReward(env, lambda reward: reward + config.alive_bonus)
         if config.termination_penalty:
@@ -94,6 +97,7 @@ class _Checkpointer(BaseCallback):
             if self.model.num_timesteps >= at and not (stage_dir / MODEL_FILE).is_file():
                 stage_dir.mkdir(exist_ok=True)
                 _save_atomically(self.model, self.training_env, stage_dir, MODEL_FILE, NORMALIZER_FILE)
+                write_policy_meta(stage_dir, self.config.residual_base)
         return True
 
     def _on_rollout_end(self) -> None:
@@ -103,6 +107,7 @@ class _Checkpointer(BaseCallback):
     def save(self, model_name: str, norm_name: str, finished: bool) -> None:
         self._last_save = self.model.num_timesteps
         _save_atomically(self.model, self.training_env, self.directory, model_name, norm_name)
+        write_policy_meta(self.directory, self.config.residual_base)
         self.record.update(
             timesteps=int(self.model.num_timesteps),
             wall_clock_s=round(self._wall_before + time.time() - self._started, 1),
@@ -171,12 +176,11 @@ def train_expert(
             **config.ppo_kwargs(),
         )
         if config.warm_start_episodes:
-            from exicl_algos.experts.warm_start import warm_start
+            from exicl_algos.experts.warm_start import clone_into_policy, scripted_pairs
 
-            summary = warm_start(
-                model, config.env_id, config.warm_start_episodes, config.warm_start_dagger_rounds, config.seed
-            )
-            print(f"{config.env_id}: {summary}")
+            obs, actions = scripted_pairs(config.env_id, config.warm_start_episodes, 0.2, config.seed)
+            loss = clone_into_policy(model.policy, obs, actions, seed=config.seed)
+            print(f"{config.env_id}: warm start cloned {len(obs)} scripted pairs (MSE {loss:.4f})")
     saver = _Checkpointer(config, directory, record, show_progress, stages)
     remaining = config.total_timesteps - model.num_timesteps
     if remaining > 0:
