@@ -67,7 +67,15 @@ def test_evaluation_and_card(tmp_path):
     result["command"] = "test"
     (tmp_path / "evaluation.json").write_text(json.dumps(result))
     card = write_card(tmp_path).read_text()
-    assert "PPO-Lagrangian expert" in card and "| reward |" in card and "crash rate |" in card
+    assert "PPO-Lagrangian expert" in card and "| reward |" in card
+    assert "crash rate" not in card  # only highway reports crashes
+    assert "Residual expert" not in card
+    # A highway expert's card shows its crash rate (when the evaluation recorded one).
+    training = json.loads((tmp_path / "training.json").read_text())
+    training["config"].update(env_id="ExICL/Highway-SpeedLimit-v0", residual_base="highway-lane-keeper")
+    (tmp_path / "training.json").write_text(json.dumps(training))
+    card = write_card(tmp_path).read_text()
+    assert "crash rate |" in card and "`highway-lane-keeper`" in card
     del result["crash_rate"]  # an evaluation recorded before crash rates existed
     (tmp_path / "evaluation.json").write_text(json.dumps(result))
     assert "crash rate" not in write_card(tmp_path).read_text()
