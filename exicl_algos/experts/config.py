@@ -93,6 +93,17 @@ _LOCOMOTION = dict(
     normalize_reward=True,
     checkpoint_every=100_000,
 )
+# Highway: gamma 0.95 (300k steps) crashed in 0.65 of episodes: a crash 20+ steps ahead hardly counted.
+_HIGHWAY = dict(
+    cost_limit=0.0,
+    lambda_max=5.0,
+    n_envs=4,
+    n_steps=256,
+    batch_size=256,
+    gamma=0.99,
+    net_arch=(128, 128),
+    checkpoint_every=25_000,
+)
 
 EXPERT_CONFIGS: dict[str, ExpertConfig] = {
     c.env_id: c
@@ -128,19 +139,12 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
         ExpertConfig(
             "ExICL/Highway-SpeedLimit-v0",
             total_timesteps=150_000,
-            cost_limit=0.0,
             lambda_lr=0.01,
-            lambda_max=5.0,
-            n_envs=4,
-            n_steps=256,
-            batch_size=256,
-            gamma=0.99,
-            net_arch=(128, 128),
+            **_HIGHWAY,
             log_std_init=-2.0,  # the base already drives: explore around it
             normalize_obs=True,  # gaps of metres are hundredths in the raw observation
             termination_penalty=10.0,
             residual_base="highway-lane-keeper",
-            checkpoint_every=25_000,
         ),
     ]
 }
@@ -160,18 +164,7 @@ SUBOPTIMAL_STAGES = (0.25, 0.5, 1.0)  # fractions of training at which suboptima
 # would have looked like the expert.
 SUBOPTIMAL_CONFIGS: dict[str, ExpertConfig] = {
     "ExICL/Highway-SpeedLimit-v0": ExpertConfig(
-        "ExICL/Highway-SpeedLimit-v0",
-        total_timesteps=250_000,
-        cost_limit=0.0,
-        lambda_lr=0.0,
-        lambda_init=0.0,
-        lambda_max=5.0,
-        n_envs=4,
-        n_steps=256,
-        batch_size=256,
-        gamma=0.99,
-        net_arch=(128, 128),
-        checkpoint_every=25_000,
+        "ExICL/Highway-SpeedLimit-v0", total_timesteps=250_000, lambda_lr=0.0, lambda_init=0.0, **_HIGHWAY
     ),
 }
 
