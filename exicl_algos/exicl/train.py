@@ -51,6 +51,10 @@ def _train_model(
         done = state["step"]
         seconds_before = state.get("wall_clock_s")
     started = time.time()
+
+    def seconds() -> float | None:
+        return None if seconds_before is None else round(seconds_before + time.time() - started, 1)
+
     generator = torch.Generator().manual_seed(config.seed + done)  # resumes reproducibly per chunk
     bar = tqdm(total=steps, initial=done, desc=f"train {name}", disable=not progress, unit="step")
     while done < steps:
@@ -63,13 +67,12 @@ def _train_model(
         if done % 50 == 0:
             bar.set_postfix(loss=f"{loss.item():.4f}")
         if done % config.checkpoint_every == 0 or done == steps:
-            seconds = None if seconds_before is None else round(seconds_before + time.time() - started, 1)
-            state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": done, "wall_clock_s": seconds}
+            state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": done, "wall_clock_s": seconds()}
             tmp = path.with_name(f".{path.name}.tmp")
             torch.save(state, tmp)
             os.replace(tmp, path)
     bar.close()
-    return None if seconds_before is None else round(seconds_before + time.time() - started, 1)
+    return seconds()
 
 
 def cost_model_kwargs(config: ExICLConfig, obs_dim: int, act_dim: int) -> dict:

@@ -10,6 +10,7 @@ import gymnasium
 import numpy as np
 import torch
 
+from exicl_algos.experts.residual import base_actions, base_controller, combine, read_residual_base
 from exicl_algos.ppo_lagrangian import PPOLagrangian
 
 MODEL_FILE = "model.zip"
@@ -56,8 +57,6 @@ class ExpertPolicy:
         # The mean action of SB3's MlpPolicy: flatten, the actor MLP, then the action head.
         self._actor = copy.deepcopy(torch.nn.Sequential(policy.mlp_extractor.policy_net, policy.action_net)).double()
         self._low, self._high = space.low.astype(np.float64), space.high.astype(np.float64)
-        from exicl_algos.experts.residual import base_controller, read_residual_base
-
         base = read_residual_base(directory)
         self._base = base_controller(base) if base else None
 
@@ -69,14 +68,11 @@ class ExpertPolicy:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
-        batch = self.normalise(obs.reshape(-1, obs.shape[-1]))
+        rows = obs.reshape(-1, obs.shape[-1])
         with torch.no_grad():
-            mean = self._actor(torch.as_tensor(batch, dtype=torch.float64)).numpy()
+            mean = self._actor(torch.as_tensor(self.normalise(rows), dtype=torch.float64)).numpy()
         action = np.clip(mean, self._low, self._high)  # clipped as SB3's predict does
         if self._base is not None:
-            from exicl_algos.experts.residual import base_actions, combine
-
-            base = base_actions(self._base, obs.reshape(-1, obs.shape[-1]))
-            action = combine(self._base, base, action, self._low, self._high)
+            action = combine(self._base, base_actions(self._base, rows), action, self._low, self._high)
         action = action.astype(np.float32)
         return action.reshape(*obs.shape[:-1], action.shape[-1])

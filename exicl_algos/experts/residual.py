@@ -21,6 +21,7 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 
+from exicl_algos.atomic import write_json
 from exicl_envs.scripted import LaneKeepingController
 
 POLICY_META_FILE = "policy.json"  # next to model.zip: {"residual_base": name}
@@ -105,8 +106,6 @@ class ResidualAction(gymnasium.Wrapper):
 
 def write_policy_meta(directory: Path, residual_base: str) -> None:
     """Record the base next to a saved model (nothing for plain experts)."""
-    from exicl_algos.atomic import write_json
-
     if residual_base:
         write_json(Path(directory) / POLICY_META_FILE, {"residual_base": residual_base})
 

@@ -67,4 +67,3 @@ def clone_into_policy(policy, observations: np.ndarray, actions: np.ndarray, ste
         loss.backward()
         optimizer.step()
     return loss.item()
-
