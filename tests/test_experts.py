@@ -289,3 +289,61 @@ def test_ankle_damper_keeps_random_hips_under_the_ant_constraint():
     # The reward-seeking "suboptimal" policies act on their own (they must be free to violate).
     assert unconstrained_config("ExICL/Ant-Blocked-v0").residual_base == ""
     assert unconstrained_config("ExICL/Highway-SpeedLimit-v0").residual_base == ""
+
+
+def test_flip_termination_ends_the_episode_only_once_the_ant_is_on_its_back():
+    import gymnasium
+
+    import exicl_envs  # noqa: F401
+    from exicl_algos.experts.flip_termination import FlipTermination, torso_up
+
+    assert torso_up(np.array([1.0, 0.0, 0.0, 0.0])) == pytest.approx(1.0)  # upright
+    assert torso_up(np.array([0.0, 1.0, 0.0, 0.0])) == pytest.approx(-1.0)  # rolled half a turn
+    tilt = np.array([np.cos(np.pi / 8), np.sin(np.pi / 8), 0.0, 0.0])  # 45 degrees: still up
+    assert torso_up(tilt) == pytest.approx(np.cos(np.pi / 4))
+    env = FlipTermination(gymnasium.make("ExICL/Ant-Blocked-v0"))
+    env.reset(seed=0)
+    _, _, terminated, _, _ = env.step(np.zeros(8, dtype=np.float32))
+    assert not terminated
+    # Put the Ant on its back (rolled about x, torso kept inside Ant-v5's healthy height).
+    data = env.unwrapped.data
+    qpos, qvel = data.qpos.copy(), data.qvel.copy()
+    qpos[2], qpos[3:7] = 0.6, [0.0, 1.0, 0.0, 0.0]
+    env.unwrapped.set_state(qpos, qvel)
+    _, _, terminated, _, info = env.step(np.zeros(8, dtype=np.float32))
+    assert terminated
+    # Without the wrapper the same state is a healthy step.
+    plain = gymnasium.make("ExICL/Ant-Blocked-v0")
+    plain.reset(seed=0)
+    plain.unwrapped.set_state(qpos, qvel)
+    assert not plain.step(np.zeros(8, dtype=np.float32))[2]
+    with pytest.raises(ValueError, match="free joint"):
+        FlipTermination(gymnasium.make("ExICL/HalfCheetah-Obstacle-v0"))
+
+
+def test_second_stage_starts_from_the_first_stage_policy(tmp_path):
+    first = tiny_config(128)
+    train_expert(first, tmp_path / "first_stage", show_progress=False)
+    second = dataclasses.replace(first, init_from="first_stage", learning_rate=0.0)
+    train_expert(second, tmp_path, show_progress=False)
+    record = json.loads((tmp_path / PROGRESS_FILE).read_text())
+    assert record["finished"] and 128 <= record["timesteps"] < 256  # this stage's steps only
+    obs = np.random.default_rng(0).normal(size=(5, 4))
+    # With a zero learning rate the second stage is the first stage's policy.
+    np.testing.assert_array_equal(ExpertPolicy(tmp_path)(obs), ExpertPolicy(tmp_path / "first_stage")(obs))
+    card = write_card(tmp_path).read_text()
+    assert "Second stage: it starts from the policy in `first_stage/`" in card and "upside down" not in card
+    with pytest.raises(FileNotFoundError, match="--first-stage"):
+        train_expert(second, tmp_path / "elsewhere", show_progress=False)
+
+
+def test_first_stage_cli_refuses_one_stage_experts(tmp_path):
+    from exicl_algos.experts.config import FIRST_STAGE_CONFIGS, first_stage_config
+
+    result = CliRunner().invoke(app, ["experts", "train", "--env", ENV_ID, "--first-stage", "--out", str(tmp_path)])
+    assert result.exit_code != 0 and "one stage" in result.output
+    # The Ant's suboptimal policies follow its first-stage recipe (they are committed).
+    ant = "ExICL/Ant-Blocked-v0"
+    assert first_stage_config(ant) is FIRST_STAGE_CONFIGS[ant]
+    assert expert_config(ant).init_from == "first_stage" and expert_config(ant).end_when_flipped
+    assert not unconstrained_config(ant).end_when_flipped and unconstrained_config(ant).init_from == ""
