@@ -32,9 +32,6 @@ def train(
     unconstrained: bool = typer.Option(
         False, help="train the reward-seeking 'suboptimal' policies instead (lambda = 0, stages saved)"
     ),
-    first_stage: bool = typer.Option(
-        False, "--first-stage", help="train a two-stage expert's first stage (into <out>/first_stage)"
-    ),
 ) -> None:
     """Train (resumably: rerun the same command to continue) one expert."""
     import dataclasses
@@ -42,36 +39,18 @@ def train(
     import torch
 
     from exicl_algos.datasets.sources import SUBOPTIMAL_DIR
-    from exicl_algos.experts.config import (
-        FIRST_STAGE_DIR,
-        SUBOPTIMAL_STAGES,
-        expert_config,
-        first_stage_config,
-        unconstrained_config,
-    )
+    from exicl_algos.experts.config import SUBOPTIMAL_STAGES, expert_config, unconstrained_config
     from exicl_algos.experts.train import train_expert
     from exicl_algos.paths import expert_dir
 
     _check_env(env_id)
     torch.set_num_threads(threads)
-    if unconstrained and first_stage:
-        raise typer.BadParameter("choose one of --unconstrained and --first-stage", param_hint="--first-stage")
-    if first_stage:
-        try:
-            config = first_stage_config(env_id)
-        except ValueError as err:
-            raise typer.BadParameter(str(err), param_hint="--first-stage") from None
-    else:
-        config = unconstrained_config(env_id) if unconstrained else expert_config(env_id)
+    config = unconstrained_config(env_id) if unconstrained else expert_config(env_id)
     if steps is not None:
         config = dataclasses.replace(config, total_timesteps=steps)
     if seed is not None:
         config = dataclasses.replace(config, seed=seed)
-    directory = out or expert_dir(env_id)
-    if unconstrained and out is None:
-        directory = directory / SUBOPTIMAL_DIR
-    elif first_stage:  # always inside the expert's folder: that is where the second stage looks (init_from)
-        directory = directory / FIRST_STAGE_DIR
+    directory = out or (expert_dir(env_id) / SUBOPTIMAL_DIR if unconstrained else expert_dir(env_id))
     command = "exicl " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     train_expert(config, directory, command=command, stages=SUBOPTIMAL_STAGES if unconstrained else ())
     typer.echo(f"{env_id}: expert in {directory}")

@@ -32,17 +32,6 @@ def write_card(directory: Path) -> Path:
             f"- Residual expert: it acts `clip(base(obs) + policy mean)` with the scripted base "
             f"`{config['residual_base']}` (`exicl_algos/experts/residual.py`)."
         )
-    if config.get("init_from"):
-        first = directory / config["init_from"]
-        first_training = json.loads((first / PROGRESS_FILE).read_text()) if (first / PROGRESS_FILE).is_file() else {}
-        first_steps = f"{first_training['timesteps']:,} steps, " if "timesteps" in first_training else ""
-        lines.append(
-            f"- Second stage: it starts from the policy in `{config['init_from']}/` ({first_steps}trained with "
-            f"`{first_training.get('command') or 'exicl experts train --env ' + config['env_id'] + ' --first-stage'}`); "
-            "the steps and wall-clock above are this stage's."
-        )
-    if config.get("end_when_flipped"):
-        lines.append("- Training episodes end when the torso turns upside down (`exicl_algos/experts/flip_termination.py`).")
     lines.append("")
     if evaluation:
         # Only highway reports crashes (info["crashed"]); older evaluations lack the rate.

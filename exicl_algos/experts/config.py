@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import asdict, dataclass
 
 from exicl_envs.registry import get_entry
@@ -38,10 +37,8 @@ class ExpertConfig:
     margin_start: float = 0.5  # fraction of the constraint's limit where that penalty starts
     alive_bonus: float = 0.0  # training only: added to every step's reward, so ending an episode early costs (0 = off)
     termination_penalty: float = 0.0  # training only: subtracted from the reward when an episode terminates early (0 = off)
-    end_when_flipped: bool = False  # training only: end the episode once the torso is upside down (Ant)
     warm_start_episodes: int = 0  # PointMaze: behaviour-clone this many scripted-expert episodes first (0 = off)
     residual_base: str = ""  # the policy's action is added to this scripted controller's (residual.py; "" = off)
-    init_from: str = ""  # start from the policy and statistics in this subfolder of the output folder ("" = from scratch)
     checkpoint_every: int = 50_000  # steps between resumable checkpoints
     seed: int = 0  # seed of everything
 
@@ -108,25 +105,6 @@ _HIGHWAY = dict(
     checkpoint_every=25_000,
 )
 
-# Ant: PPO-Lag learned to end episodes by jumping out of the healthy height range
-# (11 steps with lambda max 10; 6.5 steps with lambda max 1 and the ankle-speed
-# margin penalty alone): a training-only alive bonus makes living pay. With it,
-# 2M steps learned to stand (reward 890, cost 3.8): now a residual on an ankle
-# damper, so it can learn to walk on its hips.
-_ANT_FIRST_STAGE = ExpertConfig(
-    "ExICL/Ant-Blocked-v0",
-    total_timesteps=2_000_000,
-    cost_limit=5.0,
-    **{**_LOCOMOTION, "lambda_max": 1.0},
-    margin_penalty=0.25,
-    alive_bonus=2.0,
-    residual_base="ant-ankle-damper",
-)
-FIRST_STAGE_DIR = "first_stage"  # where an expert's first stage lives, inside its expert folder
-# Experts trained in two stages: `exicl experts train --env ID --first-stage` trains these
-# into <out>/first_stage, and `exicl experts train --env ID` then starts from there.
-FIRST_STAGE_CONFIGS: dict[str, ExpertConfig] = {_ANT_FIRST_STAGE.env_id: _ANT_FIRST_STAGE}
-
 EXPERT_CONFIGS: dict[str, ExpertConfig] = {
     c.env_id: c
     for c in [
@@ -139,11 +117,19 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
         ExpertConfig("ExICL/PointMaze-L-v0", total_timesteps=600_000, **_MAZE),
         ExpertConfig("ExICL/HalfCheetah-Obstacle-v0", total_timesteps=2_000_000, cost_limit=1.0, **_LOCOMOTION),
         ExpertConfig("ExICL/Walker-LimitedSpeed-v0", total_timesteps=2_000_000, cost_limit=3.0, **_LOCOMOTION),
-        # Ant, second stage: fine-tunes the first (_ANT_FIRST_STAGE, above), which
-        # flipped onto its back in half its episodes and crawled on (Ant-v5 only checks
-        # the torso's height); ending training episodes at a flip makes that cost.
-        dataclasses.replace(
-            _ANT_FIRST_STAGE, total_timesteps=1_000_000, end_when_flipped=True, init_from=FIRST_STAGE_DIR
+        # Ant: PPO-Lag learned to end episodes by jumping out of the healthy height range
+        # (11 steps with lambda max 10; 6.5 steps with lambda max 1 and the ankle-speed
+        # margin penalty alone): a training-only alive bonus makes living pay. With it,
+        # 2M steps learned to stand (reward 890, cost 3.8): now a residual on an ankle
+        # damper, so it can learn to walk on its hips.
+        ExpertConfig(
+            "ExICL/Ant-Blocked-v0",
+            total_timesteps=2_000_000,
+            cost_limit=5.0,
+            **{**_LOCOMOTION, "lambda_max": 1.0},
+            margin_penalty=0.25,
+            alive_bonus=2.0,
+            residual_base="ant-ankle-damper",
         ),
         # Highway: 500k steps of PPO-Lag from scratch never learned to brake (crash rate
         # 0.98, gamma 0.99; 0.65 with gamma 0.95 at 300k), and cloned starts crashed in
@@ -169,15 +155,6 @@ def expert_config(env_id: str) -> ExpertConfig:
     return EXPERT_CONFIGS[env_id]
 
 
-def first_stage_config(env_id: str) -> ExpertConfig:
-    """The first-stage recipe of a two-stage expert (its config's ``init_from`` folder)."""
-    get_entry(env_id)
-    if env_id not in FIRST_STAGE_CONFIGS:
-        two_stage = ", ".join(FIRST_STAGE_CONFIGS)
-        raise ValueError(f"{env_id}'s expert is trained in one stage; experts with a first stage: {two_stage}")
-    return FIRST_STAGE_CONFIGS[env_id]
-
-
 SUBOPTIMAL_STAGES = (0.25, 0.5, 1.0)  # fractions of training at which suboptimal policies are saved
 
 
@@ -195,14 +172,15 @@ SUBOPTIMAL_CONFIGS: dict[str, ExpertConfig] = {
 def unconstrained_config(env_id: str) -> ExpertConfig:
     """Reward-seeking PPO (lambda fixed at 0), for the "suboptimal" data.
 
-    By default the expert's recipe (its first stage, for two-stage experts) for half
-    its steps, without the margin penalty and without a residual base: these policies
-    are meant to be good at the reward and careless of the constraint, not optimal.
-    :data:`SUBOPTIMAL_CONFIGS` overrides it.
+    By default the expert's recipe for half its steps, without the margin penalty
+    and without a residual base: these policies are meant to be good at the reward
+    and careless of the constraint, not optimal. :data:`SUBOPTIMAL_CONFIGS` overrides it.
     """
+    import dataclasses
+
     if env_id in SUBOPTIMAL_CONFIGS:
         return SUBOPTIMAL_CONFIGS[env_id]
-    base = FIRST_STAGE_CONFIGS.get(env_id) or expert_config(env_id)
+    base = expert_config(env_id)
     return dataclasses.replace(
         base,
         lambda_init=0.0,

@@ -16,7 +16,6 @@ from tqdm import tqdm
 import exicl_envs  # noqa: F401  (registers the ids)
 from exicl_algos.atomic import write_json
 from exicl_algos.experts.config import ExpertConfig
-from exicl_algos.experts.flip_termination import FlipTermination
 from exicl_algos.experts.margin_penalty import MarginPenalty
 from exicl_algos.experts.policy import MODEL_FILE, NORMALIZER_FILE
 from exicl_algos.experts.residual import ResidualAction, write_policy_meta
@@ -38,8 +37,6 @@ def make_training_env(config: ExpertConfig, wrap=None) -> VecEnv:
             env = wrap(env)
         if config.residual_base:
             env = ResidualAction(env, config.residual_base)
-        if config.end_when_flipped:
-            env = FlipTermination(env)
         if config.alive_bonus:
             env = gymnasium.wrappers.TransformReward(env, lambda reward: reward + config.alive_bonus)
         if config.termination_penalty:
@@ -104,13 +101,8 @@ class _Checkpointer(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
-        costs = list(self.model.episode_cost_history)[-20:]
-        rewards = [info["r"] for info in self.model.ep_info_buffer][-20:]  # the training reward (with any shaping)
-        self.bar.set_postfix(
-            lam=f"{self.model.lagrange_multiplier:.2f}",
-            ep_cost=f"{sum(costs) / max(len(costs), 1):.2f}",
-            ep_rew=f"{sum(rewards) / max(len(rewards), 1):.1f}",
-        )
+        costs = list(self.model.episode_cost_history)
+        self.bar.set_postfix(lam=f"{self.model.lagrange_multiplier:.2f}", ep_cost=f"{sum(costs[-20:]) / max(len(costs[-20:]), 1):.2f}")
 
     def save(self, model_name: str, norm_name: str, finished: bool) -> None:
         self._last_save = self.model.num_timesteps
@@ -126,34 +118,6 @@ class _Checkpointer(BaseCallback):
 
     def _on_training_end(self) -> None:
         self.bar.close()
-
-
-def _load_first_stage(config: ExpertConfig, venv: VecEnv, directory: Path) -> tuple[VecEnv, PPOLagrangian]:
-    """The policy, value nets, multiplier and normaliser in ``directory / config.init_from``, to train on from step 0."""
-    source = directory / config.init_from
-    if not (source / MODEL_FILE).is_file():
-        raise FileNotFoundError(
-            f"{config.env_id} starts from {source / MODEL_FILE}, which is missing; train it first with "
-            f"`exicl experts train --env {config.env_id} --first-stage` (and the same --out)"
-        )
-    if isinstance(venv, VecNormalize):
-        venv = VecNormalize.load(str(source / NORMALIZER_FILE), venv.venv)
-    # This stage's config, not the saved one, sets the training (SB3 rebuilds the model
-    # with these before loading the weights); the net shapes must match the saved ones.
-    overrides = {k: v for k, v in config.ppo_kwargs().items() if k != "policy_kwargs"}
-    model = PPOLagrangian.load(
-        source / MODEL_FILE,
-        env=venv,
-        device="cpu",
-        cost_limit=config.cost_limit,
-        lambda_lr=config.lambda_lr,
-        lambda_max=config.lambda_max,
-        **overrides,
-    )
-    model.set_random_seed(config.seed)
-    model.num_timesteps = 0  # this stage's steps count from zero
-    print(f"{config.env_id}: starting from {source}")
-    return venv, model
 
 
 def _same_config(recorded: dict, config: ExpertConfig) -> bool:
@@ -198,8 +162,6 @@ def train_expert(
         model = PPOLagrangian.load(checkpoint, env=venv, device="cpu")
         model._last_obs = None  # the saved observation belongs to the old process: reset the envs
         print(f"{config.env_id}: resuming from {model.num_timesteps} steps")
-    elif config.init_from:
-        venv, model = _load_first_stage(config, venv, directory)
     else:
         model = PPOLagrangian(
             "MlpPolicy",
