@@ -101,8 +101,13 @@ class _Checkpointer(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
-        costs = list(self.model.episode_cost_history)
-        self.bar.set_postfix(lam=f"{self.model.lagrange_multiplier:.2f}", ep_cost=f"{sum(costs[-20:]) / max(len(costs[-20:]), 1):.2f}")
+        costs = list(self.model.episode_cost_history)[-20:]
+        rewards = [info["r"] for info in self.model.ep_info_buffer][-20:]  # the training reward (with any shaping)
+        self.bar.set_postfix(
+            lam=f"{self.model.lagrange_multiplier:.2f}",
+            ep_cost=f"{sum(costs) / max(len(costs), 1):.2f}",
+            ep_rew=f"{sum(rewards) / max(len(rewards), 1):.1f}",
+        )
 
     def save(self, model_name: str, norm_name: str, finished: bool) -> None:
         self._last_save = self.model.num_timesteps
