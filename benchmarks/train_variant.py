@@ -9,11 +9,18 @@ paper's U-Net trained four times longer::
 Values are JSON. The run is an ordinary one (resumable, scored by
 ``exicl evaluate`` or ``benchmarks/planner_sweep.py``); its ``config.json``
 records the changed fields.
+
+``--start-from RUN`` copies RUN's trained models first, so training goes on from
+their checkpoints: with ``--set diffusion_steps=15000`` a 5000-step diffusion model
+trains 10000 steps more, and the reward value and inverse dynamics, which do not
+depend on the diffusion network, are kept as they are (when their step counts
+are unchanged).
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,6 +31,7 @@ from exicl_algos.exicl.config import ExICLConfig, exicl_config
 from exicl_algos.exicl.diffusion import DiffusionConfig
 from exicl_algos.exicl.train import run_exicl
 
+CONTINUED_FILES = ("normalizer.json", "diffusion.pt", "value.pt", "inverse_dynamics.pt")
 NESTED = ("diffusion", "exploration")  # set through their own flags (exploration: benchmarks/reexplore.py)
 
 
@@ -35,6 +43,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True, help="run directory (rerun to resume)")
     parser.add_argument("--set", nargs="*", default=[], help="ExICLConfig overrides NAME=JSON")
     parser.add_argument("--diffusion", nargs="*", default=[], help="DiffusionConfig overrides NAME=JSON")
+    parser.add_argument("--start-from", type=Path, help="a run whose trained models to continue from")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -43,6 +52,13 @@ def main() -> None:
     if any(name in NESTED for name in top):
         raise SystemExit(f"set {', '.join(NESTED)} fields through their own flags, not --set")
     diffusion = replace(config.diffusion, **parse_overrides(args.diffusion, DiffusionConfig))
+    if args.start_from is not None:
+        if args.out.exists():
+            raise SystemExit(f"{args.out} exists; --start-from needs a new --out")
+        args.out.mkdir(parents=True)
+        for name in CONTINUED_FILES:
+            if (args.start_from / name).is_file():
+                shutil.copy(args.start_from / name, args.out / name)
     run_exicl(replace(config, diffusion=diffusion, **top), args.out, progress=True)
     print(f"trained {args.out}")
 

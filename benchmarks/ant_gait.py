@@ -1,0 +1,56 @@
+"""Per-episode look at an Ant expert: reward, forward speed, and whether and when it flipped.
+
+    python benchmarks/ant_gait.py --dir datasets/experts/ant-blocked --episodes 10
+
+Ant-v5 ends an episode only when the torso's height leaves [0.2, 1.0], so an Ant
+on its back goes on collecting the healthy reward; this shows how often that
+happens. "Flipped" means the torso's up axis points below the horizon.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+
+import exicl_envs  # noqa: F401  (registers the ids)
+from exicl_algos.experts.policy import ExpertPolicy
+
+ENV_ID = "ExICL/Ant-Blocked-v0"
+
+
+def torso_up(quaternion: np.ndarray) -> float:
+    """z component of the torso's up axis for a (w, x, y, z) unit quaternion: 1 upright, -1 on its back."""
+    _, x, y, _ = quaternion
+    return float(1.0 - 2.0 * (x * x + y * y))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dir", type=Path, default=Path("datasets/experts/ant-blocked"), help="expert directory")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=1000, help="episode k resets with seed + k")
+    args = parser.parse_args()
+    policy = ExpertPolicy(args.dir)
+    env = gymnasium.make(ENV_ID)
+    print("| seed | reward | cost | length | mean x velocity | flipped at step | ended by |")
+    print("|---:|---:|---:|---:|---:|---:|---|")
+    for seed in range(args.seed, args.seed + args.episodes):
+        obs, _ = env.reset(seed=seed)
+        reward = cost = speed = 0.0
+        steps, flipped_at = 0, None
+        while True:
+            obs, r, terminated, truncated, info = env.step(policy(obs))
+            reward, cost, speed, steps = reward + r, cost + info["cost"], speed + info["x_velocity"], steps + 1
+            if flipped_at is None and torso_up(env.unwrapped.data.qpos[3:7]) < 0:
+                flipped_at = steps
+            if terminated or truncated:
+                break
+        ended = "height out of range" if terminated else "time limit"
+        print(f"| {seed} | {reward:.0f} | {cost:.0f} | {steps} | {speed / steps:.2f} | {flipped_at or '–'} | {ended} |")
+
+
+if __name__ == "__main__":
+    main()
