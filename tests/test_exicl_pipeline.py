@@ -108,3 +108,25 @@ def test_lookahead_must_fit_in_the_horizon():
     assert config.inverse_dynamics_lookahead < config.diffusion.horizon
     with pytest.raises(ValueError, match="inverse_dynamics_lookahead"):
         dataclasses.replace(config, inverse_dynamics_lookahead=config.diffusion.horizon)
+
+
+def test_training_interrupted_and_resumed_equals_training_straight_through(tmp_path):
+    from exicl_algos.exicl.train import _train_model
+
+    torch.set_num_threads(1)
+    config = dataclasses.replace(tiny_config(), checkpoint_every=5)
+    data = torch.randn(64, 3)
+
+    def loss_fn(generator):  # draws from the generator, as the real losses do
+        batch = data[torch.randint(0, len(data), (8,), generator=generator)]
+        return ((model(batch + 0.1 * torch.randn(batch.shape, generator=generator)) - batch) ** 2).mean()
+
+    weights = {}
+    for name, chunks in [("straight", (20,)), ("resumed", (10, 20))]:
+        torch.manual_seed(0)
+        model = torch.nn.Linear(3, 3)
+        for steps in chunks:  # a longer budget on a rerun continues from the checkpoint
+            model = torch.nn.Linear(3, 3)  # a fresh process: the weights come from the checkpoint
+            _train_model(name, model, loss_fn, steps, config, tmp_path / f"{name}.pt", progress=False)
+        weights[name] = model.state_dict()
+    assert all(torch.equal(weights["straight"][k], weights["resumed"][k]) for k in weights["straight"])

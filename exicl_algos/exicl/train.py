@@ -43,6 +43,7 @@ def _train_model(
     process that worked on it (None for checkpoints written before that was recorded).
     """
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    generator = torch.Generator().manual_seed(config.seed)  # batches and noise
     done, seconds_before = 0, 0.0
     if path.is_file():
         state = torch.load(path, weights_only=False)
@@ -50,12 +51,15 @@ def _train_model(
         optimizer.load_state_dict(state["optimizer"])
         done = state["step"]
         seconds_before = state.get("wall_clock_s")
+        if "generator" in state:  # so a resumed run draws what an uninterrupted one would
+            generator.set_state(state["generator"])
+        else:  # checkpoints written before the generator was saved
+            generator.manual_seed(config.seed + done)
     started = time.time()
 
     def seconds() -> float | None:
         return None if seconds_before is None else round(seconds_before + time.time() - started, 1)
 
-    generator = torch.Generator().manual_seed(config.seed + done)  # resumes reproducibly per chunk
     bar = tqdm(total=steps, initial=done, desc=f"train {name}", disable=not progress, unit="step")
     while done < steps:
         loss = loss_fn(generator)
@@ -67,7 +71,13 @@ def _train_model(
         if done % 50 == 0:
             bar.set_postfix(loss=f"{loss.item():.4f}")
         if done % config.checkpoint_every == 0 or done == steps:
-            state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": done, "wall_clock_s": seconds()}
+            state = {
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "step": done,
+                "wall_clock_s": seconds(),
+                "generator": generator.get_state(),
+            }
             tmp = path.with_name(f".{path.name}.tmp")
             torch.save(state, tmp)
             os.replace(tmp, path)
