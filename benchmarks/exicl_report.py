@@ -28,14 +28,15 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--per-member", action="store_true", help="evaluate the planner under every accepted member")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads")
     args = parser.parse_args()
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
     runs_flag = " ".join(f"--run {r}" for r in args.run)
     lines = [
         "# ExICL runs",
         "",
         f"Command: `python benchmarks/exicl_report.py {runs_flag} --episodes {args.episodes} --seed {args.seed} "
-        f"--out {args.out}{' --per-member' if args.per_member else ''}`",
+        f"--out {args.out}{' --per-member' if args.per_member else ''} --threads {args.threads}`",
         "",
         "Training figures come from each run's `run.json` (written by `exicl train`); planner figures from",
         f"`exicl evaluate` semantics: {args.episodes} batched episodes, seeds {args.seed}..{args.seed + args.episodes - 1},",
