@@ -25,13 +25,13 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
-from reexplore import parse_overrides  # (same folder)
+from reexplore import TRAINED_FILES, parse_overrides  # (same folder)
 
 from exicl_algos.exicl.config import ExICLConfig, exicl_config
 from exicl_algos.exicl.diffusion import DiffusionConfig
 from exicl_algos.exicl.train import run_exicl
 
-CONTINUED_FILES = ("normalizer.json", "diffusion.pt", "value.pt", "inverse_dynamics.pt")
+CONTINUED_FILES = tuple(f for f in TRAINED_FILES if f != "config.json")  # the new run writes its own config
 NESTED = ("diffusion", "exploration")  # set through their own flags (exploration: benchmarks/reexplore.py)
 
 

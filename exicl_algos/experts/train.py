@@ -181,9 +181,9 @@ def train_expert(
             **config.ppo_kwargs(),
         )
         if config.warm_start_episodes:
-            from exicl_algos.experts.warm_start import clone_into_policy, scripted_pairs
+            from exicl_algos.experts.warm_start import WARM_START_NOISE, clone_into_policy, scripted_pairs
 
-            obs, actions = scripted_pairs(config.env_id, config.warm_start_episodes, 0.2, config.seed)
+            obs, actions = scripted_pairs(config.env_id, config.warm_start_episodes, WARM_START_NOISE, config.seed)
             loss = clone_into_policy(model.policy, obs, actions, seed=config.seed)
             print(f"{config.env_id}: warm start cloned {len(obs)} scripted pairs (MSE {loss:.4f})")
     saver = _Checkpointer(config, directory, record, show_progress, stages)

@@ -21,6 +21,8 @@ from tqdm import tqdm
 from exicl_envs.registry import get_entry
 from exicl_envs.scripted import WaypointController
 
+WARM_START_NOISE = 0.2  # action noise of the rollouts whose states the clone is fitted on
+
 
 def scripted_expert(env_id: str) -> WaypointController:
     """The scripted safe policy of ``env_id`` that a warm start clones."""
