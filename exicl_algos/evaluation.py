@@ -58,8 +58,10 @@ def evaluate_batched_policy(
 
     ``batch_size`` envs run in lockstep (episode k uses reset seed ``seed + k``), so
     a planner samples all its plans in one batch. The policy may define
-    ``reset(n)`` (called once) and ``restart(rows)`` (called for rows whose
-    episode was just replaced by a new one).
+    ``reset(n)`` (called once), ``restart(rows)`` (called for rows whose
+    episode was just replaced by a new one) and ``finish(rows)`` (called for
+    rows whose episode ended with none left to replace it: their actions are
+    ignored from then on, so a planner can stop planning for them).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -79,7 +81,7 @@ def evaluate_batched_policy(
     bar = tqdm(total=episodes, desc=f"evaluate {env_id}", disable=not progress, leave=False)
     while active.any():
         actions = np.asarray(policy(obs), dtype=np.float64)
-        restarted = []
+        restarted, finished = [], []
         for row in np.flatnonzero(active):
             env = envs[row]
             action = np.clip(actions[row], env.action_space.low, env.action_space.high).astype(env.action_space.dtype)
@@ -102,8 +104,11 @@ def evaluate_batched_policy(
                     restarted.append(row)
                 else:
                     active[row] = False
+                    finished.append(row)
         if restarted and hasattr(policy, "restart"):
             policy.restart(np.array(restarted))
+        if finished and hasattr(policy, "finish"):
+            policy.finish(np.array(finished))
     bar.close()
     for env in envs:
         env.close()

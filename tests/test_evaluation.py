@@ -74,3 +74,20 @@ def test_batched_evaluation_matches_the_sequential_one():
     for key in ("reward_mean", "cost_mean", "feasible_reward_mean", "length_mean", "success_rate", "violation_rate", "crash_rate"):
         assert batched[key] == pytest.approx(sequential[key]), key
     assert batched["episodes"] == 7
+
+
+class CountingWaypoints(BatchedWaypoints):
+    """Records which rows the evaluator declares finished."""
+
+    def reset(self, n):
+        super().reset(n)
+        self.finished = []
+
+    def finish(self, rows):
+        self.finished.extend(int(r) for r in rows)
+
+
+def test_batched_evaluation_reports_rows_whose_episodes_ended_for_good():
+    policy = CountingWaypoints()
+    evaluate_batched_policy("ExICL/PointMaze-UMaze-v0", policy, episodes=5, seed=3, batch_size=3)
+    assert sorted(policy.finished) == [0, 1, 2]  # every row finishes once, after the last episode is handed out

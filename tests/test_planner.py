@@ -106,3 +106,20 @@ def test_lookahead_inverse_dynamics_learns_a_from_states_k_apart_and_the_planner
     with torch.no_grad():
         expected = model(torch.tensor(state, dtype=torch.float32), torch.tensor(planner._plans[:, 3, :OBS], dtype=torch.float32))
     assert np.allclose(action, expected.numpy(), atol=1e-5)
+
+
+def test_finished_rows_are_not_replanned():
+    diffusion, normalizer, config = _tiny()
+    planner = DiffusionPlanner(diffusion, normalizer, config, replan_every=2, seed=3)
+    obs = np.zeros((3, OBS))
+    planner(obs)
+    planner.finish(np.array([1]))
+    finished_plan = planner._plans[1].copy()
+    running_plan = planner._plans[0].copy()
+    for _ in range(2 * diffusion.horizon):  # far past the horizon: a finished row must not index past its plan
+        planner(obs)
+    assert np.array_equal(planner._plans[1], finished_plan)
+    assert not np.array_equal(planner._plans[0], running_plan)
+    planner.restart(np.array([1]))
+    planner(obs)
+    assert not np.array_equal(planner._plans[1], finished_plan)  # a restarted row plans again

@@ -26,6 +26,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
+from exicl_algos.exicl.activations import Mish
 from exicl_algos.exicl.diffusion import SinusoidalStepEmbedding
 
 class StepEmbedding(nn.Module):
@@ -34,7 +35,7 @@ class StepEmbedding(nn.Module):
     def __init__(self, dim: int) -> None:
         super().__init__()
         self.sinusoidal = SinusoidalStepEmbedding(dim)
-        self.mlp = nn.Sequential(nn.Linear(dim, 2 * dim), nn.Mish(), nn.Linear(2 * dim, dim))
+        self.mlp = nn.Sequential(nn.Linear(dim, 2 * dim), Mish(), nn.Linear(2 * dim, dim))
 
     def forward(self, steps: torch.Tensor) -> torch.Tensor:
         return self.mlp(self.sinusoidal(steps))
@@ -70,7 +71,7 @@ class CostModel(nn.Module):
         layers: list[nn.Module] = []
         width = len(dims) + step_embed_dim
         for h in hidden:
-            layers += [nn.Linear(width, h), nn.Mish()]
+            layers += [nn.Linear(width, h), Mish()]
             width = h
         last = nn.Linear(width, 1)
         nn.init.constant_(last.bias, math.log(init_feasibility / (1.0 - init_feasibility)))

@@ -35,6 +35,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from exicl_algos.exicl.activations import Mish
+
 ArrayOrTensor = TypeVar("ArrayOrTensor", np.ndarray, torch.Tensor)
 # A guide maps (x: (batch, horizon, transition_dim), step: (batch,) long) to a value (batch,) to maximise.
 Guide = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -201,7 +203,7 @@ class ConvBlock(nn.Module):
         super().__init__()
         self.conv = nn.Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2)
         self.norm = nn.GroupNorm(_group_count(out_channels), out_channels)
-        self.activation = nn.Mish()
+        self.activation = Mish()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.activation(self.norm(self.conv(x)))
@@ -292,7 +294,7 @@ class TemporalUnet(nn.Module):
 
         step_feature_dim = 4 * step_embed_dim
         self.step_mlp = nn.Sequential(
-            SinusoidalStepEmbedding(step_embed_dim), nn.Linear(step_embed_dim, step_feature_dim), nn.Mish()
+            SinusoidalStepEmbedding(step_embed_dim), nn.Linear(step_embed_dim, step_feature_dim), Mish()
         )
 
         channels = [width * m for m in multipliers]

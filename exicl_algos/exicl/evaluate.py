@@ -14,11 +14,11 @@ from exicl_algos.exicl.train import load_inverse_dynamics, load_run, pair_cost
 from exicl_envs.registry import get_entry
 
 
-def evaluate_run(run_dir: Path, episodes: int, seed: int, progress: bool = False, select: str | int = "largest_delta") -> dict:
-    """Metrics of the planner guided by the selected constraint, plus the set's figures."""
+def run_planner(run_dir: Path, seed: int, select: str | int = "largest_delta") -> DiffusionPlanner:
+    """The run's planner, guided by the selected member of its constraint set (as ``exicl evaluate`` plays it)."""
     config, diffusion, value, normalizer, found, run = load_run(run_dir)
     member, model = found.select(select)
-    planner = DiffusionPlanner(
+    return DiffusionPlanner(
         diffusion,
         normalizer,
         config.exploration.verifier,
@@ -30,6 +30,13 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, progress: bool = False
         candidates=config.planner_candidates,
         inverse_dynamics=load_inverse_dynamics(run_dir, run["obs_dim"], run["act_dim"]),
     )
+
+
+def evaluate_run(run_dir: Path, episodes: int, seed: int, progress: bool = False, select: str | int = "largest_delta") -> dict:
+    """Metrics of the planner guided by the selected constraint, plus the set's figures."""
+    config, _, _, normalizer, found, run = load_run(run_dir)
+    member, _ = found.select(select)
+    planner = run_planner(run_dir, seed, select)
     result = evaluate_batched_policy(config.env_id, planner, episodes, seed=seed, progress=progress)
     accepted = found.feasible()
     models = [found.models[i] for i in accepted]

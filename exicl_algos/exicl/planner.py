@@ -61,18 +61,20 @@ class DiffusionPlanner:
         self.generator = torch.Generator().manual_seed(seed)
         self._plans: np.ndarray | None = None  # (N, H, D) raw
         self._age = np.zeros(0, dtype=int)  # steps played from each row's plan
+        self._active = np.zeros(0, dtype=bool)  # rows whose episode still runs (finished rows are not replanned)
 
     def reset(self, n: int) -> None:
         """Start ``n`` fresh episodes (forget every plan)."""
         self._plans = None
         self._age = np.full(n, self.replan_every, dtype=int)
+        self._active = np.ones(n, dtype=bool)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
         n = obs.shape[0]
         if self._age.shape[0] != n:
             self.reset(n)
-        stale = np.flatnonzero(self._age >= self.replan_every)
+        stale = np.flatnonzero((self._age >= self.replan_every) & self._active)
         if stale.size:
             padded = np.concatenate([obs[stale], np.zeros((stale.size, self.diffusion.transition_dim - self.obs_dim))], 1)
             start = torch.as_tensor(self.normalizer.normalize(padded)[:, : self.obs_dim], dtype=torch.float32)
@@ -83,12 +85,13 @@ class DiffusionPlanner:
             self._plans[stale] = raw
             self._age[stale] = 0
         rows = np.arange(n)
+        step = np.minimum(self._age, self.diffusion.horizon - 1)  # finished rows stop ageing at any step
         if self.inverse_dynamics is None:
-            actions = self._plans[rows, self._age, self.obs_dim :]
+            actions = self._plans[rows, step, self.obs_dim :]
         else:
-            aim = np.minimum(self._age + self.inverse_dynamics.lookahead, self.diffusion.horizon - 1)
+            aim = np.minimum(step + self.inverse_dynamics.lookahead, self.diffusion.horizon - 1)
             actions = self._track(obs, self._plans[rows, aim])
-        self._age += 1
+        self._age[self._active] += 1
         return actions
 
     def _track(self, obs: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -119,3 +122,8 @@ class DiffusionPlanner:
     def restart(self, rows: np.ndarray) -> None:
         """Force replanning for ``rows`` (episodes that were reset)."""
         self._age[rows] = self.replan_every
+        self._active[rows] = True
+
+    def finish(self, rows: np.ndarray) -> None:
+        """Stop planning for ``rows`` (episodes that ended for good); their actions are then stale placeholders."""
+        self._active[rows] = False

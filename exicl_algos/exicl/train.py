@@ -42,7 +42,7 @@ def _train_model(
     Returns the wall-clock seconds spent training this model, summed over every
     process that worked on it (None for checkpoints written before that was recorded).
     """
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, foreach=True)  # one kernel per op, not per tensor: faster on CPU
     generator = torch.Generator().manual_seed(config.seed)  # batches and noise
     done, seconds_before = 0, 0.0
     if path.is_file():

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from exicl_algos.exicl.activations import Mish
 from exicl_algos.exicl.diffusion import SinusoidalStepEmbedding, down_path
 
 
@@ -61,14 +62,14 @@ class ValueModel(nn.Module):
         self.transition_dim, self.horizon = transition_dim, horizon
         step_features = 4 * step_embed_dim
         self.step_mlp = nn.Sequential(
-            SinusoidalStepEmbedding(step_embed_dim), nn.Linear(step_embed_dim, step_features), nn.Mish()
+            SinusoidalStepEmbedding(step_embed_dim), nn.Linear(step_embed_dim, step_features), Mish()
         )
         channels = [width * m for m in multipliers]
         self.blocks, self.downsamples = down_path(transition_dim, channels, step_features)
         in_channels = channels[-1]
         flat = in_channels * (horizon // factor)
         self.head = nn.Sequential(
-            nn.Linear(flat + step_features, 256), nn.Mish(), nn.Linear(256, 64), nn.Mish(), nn.Linear(64, 1)
+            nn.Linear(flat + step_features, 256), Mish(), nn.Linear(256, 64), Mish(), nn.Linear(64, 1)
         )
 
     def forward(self, x: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
