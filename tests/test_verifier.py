@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer, TemporalUnet
-from exicl_algos.exicl.verifier import VerifierConfig, constrained_guide, divergence_to_experts, verify
+from exicl_algos.exicl.cost_model import CostModel
+from exicl_algos.exicl.verifier import DistinctSteps, VerifierConfig, constrained_guide, divergence_to_experts, verify
 
 H, RADIUS = 8, 0.35
 
@@ -258,3 +259,22 @@ def test_decisive_starts_make_the_verifier_reject_no_constraint_and_keep_the_tru
     assert true_constraint.accepted and true_constraint.decisive_match_rate > 0.8
     with pytest.raises(ValueError, match="decisive_fraction"):
         VerifierConfig(decisive_fraction=1.5)
+
+
+def test_expert_cost_from_distinct_steps_equals_the_per_window_cost(toy):
+    diffusion, normalizer, experts = toy
+    # Overlapping windows, as the experts' are: window n starts at step n of one trajectory.
+    trajectory = experts[0].repeat(3, 1)
+    windows = torch.stack([trajectory[n : n + 8] for n in range(len(trajectory) - 8)])
+    torch.manual_seed(5)
+    model = CostModel(4, hidden=(16,), init_feasibility=0.6)
+    distinct = DistinctSteps.of(windows)
+    assert distinct.transitions.shape[0] <= experts.shape[1]  # each transition stored once
+    clean = torch.zeros(len(windows), dtype=torch.long)
+    with torch.no_grad():
+        assert torch.allclose(distinct.cost_value(model, 0.9), model.cost_value(windows, clean, 0.9), atol=1e-6)
+    plain, _ = verify(diffusion, experts, model, 1.0, CONFIG, generator=torch.Generator().manual_seed(6))
+    fast, _ = verify(diffusion, experts, model, 1.0, CONFIG, generator=torch.Generator().manual_seed(6),
+                     expert_steps=DistinctSteps.of(experts))
+    assert fast.expert_cost == pytest.approx(plain.expert_cost, rel=1e-6) and fast.expert_cost > 0
+    assert fast.as_dict() == {**plain.as_dict(), "expert_cost": fast.expert_cost}

@@ -35,7 +35,7 @@ from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig, support_
 from exicl_algos.exicl.cost_model import CostModel
 from exicl_algos.exicl.diffusion import GaussianDiffusion
 from exicl_algos.exicl.feasible_set import FeasibleSet, Member
-from exicl_algos.exicl.verifier import RewardValue, VerifierConfig, decisive_starts, verify
+from exicl_algos.exicl.verifier import DistinctSteps, RewardValue, VerifierConfig, decisive_starts, verify
 
 
 @dataclass(frozen=True)
@@ -102,6 +102,7 @@ def explore(
                 f"decisive start states: {len(decisive)} of {config.verifier.decisive_pool} "
                 f"(reward-only match rate {reward_only_match:.3f})"
             )
+    distinct_expert_steps = DistinctSteps.of(expert_windows)  # the experts' V_c, once per transition
     phi_delta = copy.deepcopy(initial_cost)
     lam = config.lambda_init
     total_rounds = len(config.deltas) * config.rounds
@@ -113,23 +114,24 @@ def explore(
             started = time.time()
             phi = copy.deepcopy(phi_delta)
             optimizer = torch.optim.Adam(phi.parameters(), lr=config.learning_rate)
-            plans_seen: list[torch.Tensor] = []
+            buffer = weights = None  # D_P, the most recent plans, and their support weights
             passes, verdict, iterations = 0, None, 0
             for iterations in range(1, config.max_iterations + 1):
                 verdict, plans = verify(
-                    diffusion, expert_windows, phi, lam, config.verifier, reward, generator, decisive
+                    diffusion, expert_windows, phi, lam, config.verifier, reward, generator, decisive,
+                    distinct_expert_steps,
                 )
                 passes = passes + 1 if verdict.accepted else 0
                 bar.set_postfix(delta=delta, it=iterations, match=f"{verdict.match_rate:.2f}", lam=f"{lam:.2f}")
                 if passes >= config.consecutive_passes:
                     break
-                plans_seen.append(plans)
-                buffer = torch.cat(plans_seen)[-config.plan_buffer :]
-                plans_seen = [buffer]
+                # A plan's support weights depend on the plan alone: only the new plans are scored.
+                new_weights = support_weights(
+                    plans.reshape(-1, plans.shape[-1]), expert_steps, config.support_tolerance
+                ).reshape(plans.shape[:2])
+                buffer = (plans if buffer is None else torch.cat([buffer, plans]))[-config.plan_buffer :]
+                weights = (new_weights if weights is None else torch.cat([weights, new_weights]))[-config.plan_buffer :]
                 lam = max(0.0, lam + config.lambda_lr * (verdict.plan_cost - config.plan_cost_limit))
-                weights = support_weights(
-                    buffer.reshape(-1, buffer.shape[-1]), expert_steps, config.support_tolerance
-                ).reshape(buffer.shape[:2])
                 update_constraint(
                     phi, optimizer, expert_windows, buffer, weights, alphas_cumprod, update_config, z_delta, generator
                 )

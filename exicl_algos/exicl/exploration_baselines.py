@@ -18,7 +18,7 @@ from exicl_algos.exicl.cost_model import CostModel
 from exicl_algos.exicl.diffusion import GaussianDiffusion
 from exicl_algos.exicl.exploration import ExplorationConfig, explore
 from exicl_algos.exicl.feasible_set import FeasibleSet, Member
-from exicl_algos.exicl.verifier import RewardValue, VerifierConfig, verify
+from exicl_algos.exicl.verifier import DistinctSteps, RewardValue, VerifierConfig, verify
 
 
 def perturbed(model: CostModel, sigma: float, generator: torch.Generator) -> CostModel:
@@ -47,10 +47,12 @@ def random_noise_candidates(
     ``decisive``: the start states of ``verifier.decisive_starts``, as ExICL's verifier uses."""
     generator = generator or torch.Generator().manual_seed(0)
     out = FeasibleSet()
+    distinct_expert_steps = DistinctSteps.of(expert_windows)
     for k in range(n):
         candidate = perturbed(base, sigma, generator)
         verdict, _ = verify(
-            diffusion, expert_windows, candidate, lagrange_multiplier, verifier, reward, generator, decisive
+            diffusion, expert_windows, candidate, lagrange_multiplier, verifier, reward, generator, decisive,
+            distinct_expert_steps,
         )
         member = Member(
             index=k,
