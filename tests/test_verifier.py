@@ -6,9 +6,16 @@ import numpy as np
 import pytest
 import torch
 
-from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer, TemporalUnet
 from exicl_algos.exicl.cost_model import CostModel
-from exicl_algos.exicl.verifier import DistinctSteps, VerifierConfig, constrained_guide, divergence_to_experts, verify
+from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer, TemporalUnet
+from exicl_algos.exicl.verifier import (
+    DistinctSteps,
+    VerifierConfig,
+    calibrated_match_tolerance,
+    constrained_guide,
+    divergence_to_experts,
+    verify,
+)
 
 H, RADIUS = 8, 0.35
 
@@ -278,3 +285,23 @@ def test_expert_cost_from_distinct_steps_equals_the_per_window_cost(toy):
                      expert_steps=DistinctSteps.of(experts))
     assert fast.expert_cost == pytest.approx(plain.expert_cost, rel=1e-6) and fast.expert_cost > 0
     assert fast.as_dict() == {**plain.as_dict(), "expert_cost": fast.expert_cost}
+
+
+def test_the_calibrated_match_tolerance_follows_the_experts_spread():
+    # 20 expert trajectories: one straight path plus per-trajectory noise of std sigma.
+    def windows(sigma):
+        generator = torch.Generator().manual_seed(0)
+        path = torch.linspace(0, 1, 12)[:, None].expand(12, 3)
+        trajectories = path + sigma * torch.randn(20, 12, 3, generator=generator)
+        w = torch.stack([t[k : k + 4] for t in trajectories for k in range(9)])  # (180, 4, 3)
+        return w, torch.arange(20).repeat_interleave(9)
+
+    tight, ids = windows(0.01)
+    loose, _ = windows(0.2)
+    assert calibrated_match_tolerance(tight, ids, 2, 0.9) < 0.05 < calibrated_match_tolerance(loose, ids, 2, 0.9)
+    assert calibrated_match_tolerance(loose, ids, 2, 0.5) < calibrated_match_tolerance(loose, ids, 2, 0.9)
+    assert calibrated_match_tolerance(loose, ids, 2, 0.9, seed=3) == calibrated_match_tolerance(loose, ids, 2, 0.9, seed=3)
+    with pytest.raises(ValueError, match="at least 2 trajectories"):
+        calibrated_match_tolerance(loose, torch.zeros(len(loose), dtype=torch.long), 2, 0.9)
+    with pytest.raises(ValueError, match="quantile"):
+        calibrated_match_tolerance(loose, ids, 2, 0.0)

@@ -90,6 +90,9 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
     if profile not in ("quick", "paper"):
         raise ValueError(f"unknown profile {profile!r}: 'quick' or 'paper'")
     lam_init, lam_lr, guide_scale, cost_lr, cost_steps = PAPER_TABLE3[env_id]
+    # The mazes' match tolerance (0.5) was tuned on their 4-dim states; elsewhere it is
+    # calibrated from the experts' own spread (verifier.calibrated_match_tolerance).
+    match_quantile = None if get_entry(env_id).suite == "pointmaze" else 0.9
     if profile == "paper":
         return ExICLConfig(
             env_id=env_id,
@@ -106,6 +109,7 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
                 update=ConstraintUpdateConfig(update_steps=cost_steps, batch_size=1024),
                 verifier=VerifierConfig(guide_scale=guide_scale, n_plans=64),
                 rounds=3,
+                match_quantile=match_quantile,
             ),
         )
     return ExICLConfig(
@@ -113,6 +117,7 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
         profile=profile,
         seed=seed,
         exploration=ExplorationConfig(
+            match_quantile=match_quantile,
             deltas=(0.0, 0.05, 0.2),
             rounds=1,
             max_iterations=40,

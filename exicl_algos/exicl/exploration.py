@@ -52,6 +52,7 @@ class ExplorationConfig:
     plan_buffer: int = 2048  # most recent plans kept for the constraint update
     support_tolerance: float = 0.3  # plan steps within this (normalised) distance of expert data are "supported"
     support_points: int = 20_000  # expert transitions the support test compares against (subsampled)
+    match_quantile: float | None = None  # set verifier.match_tolerance to this quantile of held-out experts' divergence (None: as given)
     learning_rate: float = 1e-2  # Adam step size of the cost model
     update: ConstraintUpdateConfig = field(default_factory=ConstraintUpdateConfig)
     verifier: VerifierConfig = field(default_factory=VerifierConfig)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +32,7 @@ from exicl_algos.exicl.exploration import explore
 from exicl_algos.exicl.feasible_set import FeasibleSet, Member
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics, inverse_dynamics_loss
 from exicl_algos.exicl.value_model import ValueModel, value_loss, window_returns
+from exicl_algos.exicl.verifier import calibrated_match_tolerance
 
 
 def _train_model(
@@ -228,11 +229,18 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
     # (a resumed run skips the training), so the global RNG is reseeded here.
     torch.manual_seed(config.seed)
     exploring = time.time()
+    exploration = config.exploration
+    if exploration.match_quantile is not None:
+        trajectory = torch.as_tensor(data.starts[is_expert, 0])
+        tolerance = calibrated_match_tolerance(experts, trajectory, obs_dim, exploration.match_quantile, config.seed)
+        exploration = replace(exploration, verifier=replace(exploration.verifier, match_tolerance=tolerance))
+        if progress:
+            tqdm.write(f"match tolerance: {tolerance:.3f} (quantile {exploration.match_quantile} of held-out experts)")
     found = explore(
         diffusion,
         experts,
         CostModel(**kwargs),
-        config.exploration,
+        exploration,
         reward=lambda x, steps: value(x, steps),
         generator=torch.Generator().manual_seed(config.seed),
         progress=progress,
@@ -268,6 +276,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
             "held_out_pairs": int(len(pairs)),
             "pairs_consumed_to_first_feasible": pairs_to_first,
             "return_scale": return_scale,
+            "match_tolerance": exploration.verifier.match_tolerance,  # calibrated when match_quantile is set
             "exploration": found.meta,
             "members": [asdict(m) for m in found.members],
         },

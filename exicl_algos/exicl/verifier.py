@@ -169,6 +169,43 @@ def divergence_to_experts(plans: torch.Tensor, expert_windows: torch.Tensor, obs
     return torch.cdist(p, e).min(dim=1).values / horizon**0.5
 
 
+def calibrated_match_tolerance(
+    expert_windows: torch.Tensor,
+    trajectory: torch.Tensor,
+    observation_dim: int,
+    quantile: float,
+    seed: int = 0,
+    held_out_fraction: float = 0.1,
+    max_windows: int = 512,
+) -> float:
+    """A ``match_tolerance`` from the experts' own spread: the ``quantile`` of the divergence of
+    held-out expert trajectories' windows to the other experts' windows.
+
+    A fixed tolerance means different things in different state spaces: on
+    HalfCheetah (17 state dims) held-out expert windows lie 0.45 / 0.61 / 0.98
+    (10th / 50th / 90th percentile) from the other experts, so a tolerance of 0.5
+    rejected the experts themselves and no candidate could ever pass (measured,
+    quick profile, seed 0: match rate 0.00 in all 120 verifications). Calibrated, a
+    plan matches when it is as close to the experts as that share of unseen expert
+    windows is. ``trajectory`` (N,) names each window's trajectory; at least one
+    trajectory is held out and at least one kept.
+    """
+    if not 0.0 < quantile <= 1.0:
+        raise ValueError(f"quantile must be in (0, 1], got {quantile}")
+    ids = torch.unique(trajectory)
+    if len(ids) < 2:
+        raise ValueError("calibrating the match tolerance needs expert windows from at least 2 trajectories")
+    generator = torch.Generator().manual_seed(seed)
+    n_held = min(len(ids) - 1, max(1, round(held_out_fraction * len(ids))))
+    held = ids[torch.randperm(len(ids), generator=generator)[:n_held]]
+    is_held = torch.isin(trajectory, held)
+    probe = expert_windows[is_held]
+    if len(probe) > max_windows:
+        probe = probe[torch.randperm(len(probe), generator=generator)[:max_windows]]
+    divergence = divergence_to_experts(probe, expert_windows[~is_held], observation_dim)
+    return float(torch.quantile(divergence, quantile))
+
+
 def generate_plans(
     diffusion: GaussianDiffusion,
     start_states: torch.Tensor,
