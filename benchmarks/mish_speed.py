@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import platform
 import statistics
-import subprocess
 import time
 from pathlib import Path
 
@@ -29,6 +28,8 @@ from exicl_algos.exicl.config import exicl_config
 from exicl_algos.exicl.diffusion import build_diffusion
 from exicl_algos.exicl.value_model import ValueModel
 from exicl_algos.exicl.verifier import generate_plans
+
+from report_header import report_header  # benchmarks/report_header.py
 
 OBS, ACT = 4, 2  # PointMaze
 
@@ -92,15 +93,11 @@ def main() -> None:
                 for _ in range(repeats):
                     fn()
                 times.setdefault((variant, name), []).append((time.perf_counter() - started) / repeats * 1000)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    lines = [
-        "# Mish speed: ExICL's one-exp Mish against torch.nn.Mish",
-        "",
-        f"Command: `python benchmarks/mish_speed.py --rounds {args.rounds} --out {args.out}`",
-        "",
-        f"Commit {commit}, torch {torch.__version__}, Python {platform.python_version()}, 1 torch thread, "
+    lines = report_header(
+        "Mish speed: ExICL's one-exp Mish against torch.nn.Mish",
+        f"torch {torch.__version__}, Python {platform.python_version()}, 1 torch thread, "
         f"median of {args.rounds} alternating rounds (milliseconds per unit of work).",
-        "",
+    ) + [
         "| workload | torch.nn.Mish (ms) | exicl Mish (ms) | speed-up |",
         "|---|---:|---:|---:|",
     ]

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import subprocess
 import time
 from pathlib import Path
 
@@ -32,6 +31,8 @@ from exicl_algos.evaluation import evaluate_batched_policy
 from exicl_algos.exicl import activations
 from exicl_algos.exicl.evaluate import run_planner
 from exicl_algos.exicl.train import load_run
+
+from report_header import report_header  # benchmarks/report_header.py
 
 VARIANTS = ("current", "no-finish", "baseline")
 
@@ -79,17 +80,11 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     variants = VARIANTS if args.variants == "all" else ("current",)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    runs_flag = " ".join(f"--run {r}" for r in args.run)
-    lines = [
-        "# ExICL planner speed",
-        "",
-        f"Command: `python benchmarks/planner_speed.py {runs_flag} --episodes {args.episodes} --seed {args.seed} "
-        f"--variants {args.variants} --out {args.out}`",
-        "",
-        f"Commit {commit}; {args.episodes} batched episodes (seeds {args.seed}..{args.seed + args.episodes - 1}), "
+    lines = report_header(
+        "ExICL planner speed",
+        f"{args.episodes} batched episodes (seeds {args.seed}..{args.seed + args.episodes - 1}), "
         "largest-delta member, 1 torch thread on a 2-core CPU machine (other jobs may share it).",
-        "",
+    ) + [
         "| env | run | variant | wall-clock | mean episode length | feasible reward | cost | success rate |",
         "|---|---|---|---:|---:|---:|---:|---:|",
     ]
