@@ -101,6 +101,14 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     label, costs = panels["ExICL"][0]
     assert label.startswith("δ=") and np.all(costs["expert"] >= 0)
     assert result["constraint_set_size"] == 2 and result["diversity"]["set_size"] == 2
+    # A run whose exploration accepted nothing has no planner to evaluate, and says so.
+    index_path = out / "constraints" / "index.json"
+    index = json.loads(index_path.read_text())
+    for member in index["members"]:
+        member["accepted"] = False
+    index_path.write_text(json.dumps(index))
+    with pytest.raises(ValueError, match="accepted none of its 2 candidate constraints"):
+        evaluate_run(out, episodes=1, seed=0)
 
 
 def test_lookahead_must_fit_in_the_horizon():

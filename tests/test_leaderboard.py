@@ -55,6 +55,9 @@ def test_markdown_bolds_the_best_learned_method_not_the_expert():
     assert "**9000.0" not in text
     assert "| 0.00 | – | – | – |" in text  # no success rate off the mazes
     assert STAMP["command"] in text and "abc123" in text
+    assert "Failed jobs" not in text
+    failed = markdown(rows, {**STAMP, "failed_jobs": ["ExICL/Walker-LimitedSpeed-v0 exicl seed 0: ValueError: no constraint"]})
+    assert "## Failed jobs (no row)\n\n- ExICL/Walker-LimitedSpeed-v0 exicl seed 0: ValueError: no constraint" in failed
 
 
 def test_tables_are_written_with_the_documented_keys(tmp_path):

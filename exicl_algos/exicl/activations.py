@@ -1,9 +1,10 @@
 """Mish (Misra, 2019), the activation of every ExICL network, computed with one ``exp``.
 
-``torch.nn.Mish`` is the same function, but its CPU kernel (torch 2.13 CPU build)
-costs about 3x as much per forward and backward pass as the form below
-(``benchmarks/mish_speed.py``), and the activation was the largest single cost
-of sampling plans. With ``n = exp(x)``:
+``torch.nn.Mish`` is the same function, but its CPU kernel (torch 2.13 CPU build) was
+the largest single cost in a profile of the planner (13.6 s of 75 s). The form below
+takes 1.7-2x less time per forward and backward pass, which makes guided sampling
+about 1.1x and the 100-episode planner evaluation about 1.2x faster; a training step
+does not change (``results/mish_speed.md``, ``results/planner_speed/``). With ``n = exp(x)``:
 
     mish(x) = x * tanh(softplus(x)) = x * n (n + 2) / (n (n + 2) + 2)
 

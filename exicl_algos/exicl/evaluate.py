@@ -17,6 +17,11 @@ from exicl_envs.registry import get_entry
 def run_planner(run_dir: Path, seed: int, select: str | int = "largest_delta") -> DiffusionPlanner:
     """The run's planner, guided by the selected member of its constraint set (as ``exicl evaluate`` plays it)."""
     config, diffusion, value, normalizer, found, run = load_run(run_dir)
+    if not found.feasible():
+        raise ValueError(
+            f"{run_dir}: the exploration accepted none of its {len(found.members)} candidate constraints "
+            "(their verdicts are in run.json), so there is no ExICL planner to evaluate"
+        )
     member, model = found.select(select)
     return DiffusionPlanner(
         diffusion,

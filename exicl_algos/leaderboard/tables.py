@@ -98,6 +98,8 @@ def markdown(rows: list[dict], stamp: dict) -> str:
                 f"{success} | {_fmt(r['auc_mean'])} | {_fmt(r['iou_mean'])} |"
             )
         lines.append("")
+    if stamp.get("failed_jobs"):
+        lines += ["## Failed jobs (no row)", ""] + [f"- {error}" for error in stamp["failed_jobs"]] + [""]
     return "\n".join(lines)
 
 
