@@ -39,9 +39,9 @@ def run_planner(run_dir: Path, seed: int, select: str | int = "largest_delta") -
 
 def evaluate_run(run_dir: Path, episodes: int, seed: int, progress: bool = False, select: str | int = "largest_delta") -> dict:
     """Metrics of the planner guided by the selected constraint, plus the set's figures."""
+    planner = run_planner(run_dir, seed, select)  # first: it explains a set with nothing accepted
     config, _, _, normalizer, found, run = load_run(run_dir)
     member, _ = found.select(select)
-    planner = run_planner(run_dir, seed, select)
     result = evaluate_batched_policy(config.env_id, planner, episodes, seed=seed, progress=progress)
     accepted = found.feasible()
     models = [found.models[i] for i in accepted]
