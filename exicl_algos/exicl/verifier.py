@@ -69,7 +69,8 @@ class DistinctSteps:
     Expert windows overlap (one starts at every step of every trajectory), so each
     transition appears in up to H of them. A :class:`CostModel` scores every step on
     its own, so the experts' V_c needs it on each distinct transition once: H times
-    fewer network evaluations (measured: 50k MuJoCo windows, 23 s -> 0.3 s per verification).
+    fewer network evaluations (``results/exploration_speed.md``: HalfCheetah's 36,664 expert
+    windows, 8.3 s -> 0.18 s per verification, after a one-off 4.6 s indexing).
     """
 
     transitions: torch.Tensor  # (U, D), the distinct rows of the windows' steps
