@@ -9,6 +9,10 @@ training and explores again under the overridden exploration / verifier fields::
 
 Values are JSON (``0.5``, ``[0.0, 0.05]``, ``null``). Score the result with
 ``benchmarks/exicl_report.py --run OUT --per-member``.
+
+``--last-weights`` explores on the diffusion model's last training weights
+instead of their moving average (``ExICLConfig.diffusion_ema_decay``): the
+same training run, with and without the average (``results/diffusion_ema.md``).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from pathlib import Path
 
 import torch
 
+from exicl_algos.atomic import write_json
 from exicl_algos.exicl.config import ExICLConfig
 from exicl_algos.exicl.exploration import ExplorationConfig
 from exicl_algos.exicl.train import run_exicl
@@ -48,6 +53,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True, help="new run directory (must not exist)")
     parser.add_argument("--verifier", nargs="*", default=[], help="VerifierConfig overrides NAME=JSON")
     parser.add_argument("--exploration", nargs="*", default=[], help="ExplorationConfig overrides NAME=JSON")
+    parser.add_argument("--last-weights", action="store_true", help="use the diffusion model's last weights, not their average")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -64,6 +70,14 @@ def main() -> None:
     args.out.mkdir(parents=True)
     for name in TRAINED_FILES:
         shutil.copy(args.run / name, args.out / name)
+    if args.last_weights:
+        if config.diffusion_ema_decay is None:
+            raise SystemExit(f"{args.run}'s diffusion model has no weight average; --last-weights changes nothing")
+        checkpoint = torch.load(args.out / "diffusion.pt", weights_only=False)
+        del checkpoint["ema"], checkpoint["ema_updates"]
+        torch.save(checkpoint, args.out / "diffusion.pt")
+        config = replace(config, diffusion_ema_decay=None)
+        write_json(args.out / "config.json", config.as_dict())
     run_exicl(replace(config, exploration=exploration), args.out, progress=True)
     run = json.loads((args.out / "run.json").read_text())
     print(json.dumps(run.get("exploration", {})))

@@ -77,7 +77,8 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
         assert run["wall_clock_by_phase_s"][phase] >= 0.0  # (None would mean "not recorded")
     assert rerun["wall_clock_s"] == pytest.approx(sum(rerun["wall_clock_by_phase_s"].values()), abs=0.05)
     for before, after in zip(run["members"], rerun["members"], strict=True):
-        before["extra"].pop("wall_clock_s"), after["extra"].pop("wall_clock_s")
+        for timing in ("wall_clock_s", "verification_s"):
+            before["extra"].pop(timing), after["extra"].pop(timing)
         assert before == after
     second_phi = torch.load(out / "constraints" / "member_0.pt", weights_only=False)
     assert all(torch.equal(first_phi[k], second_phi[k]) for k in first_phi)
@@ -91,6 +92,7 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
         assert key in result
     assert 0.0 <= result["iou_mean"] <= 1.0
     assert result["pairs_consumed"] > 0
+    assert result["verification_s_mean"] > 0  # efficiency: wall-clock per verification
     # The Fig. 4 exploration baselines, judged by the same verifier, and the scatter's data.
     from exicl_algos.exicl.set_analysis import run_exploration_baselines, trajectory_costs_by_member
 
@@ -118,8 +120,9 @@ def test_lookahead_must_fit_in_the_horizon():
         dataclasses.replace(config, inverse_dynamics_lookahead=config.diffusion.horizon)
 
 
-def test_training_interrupted_and_resumed_equals_training_straight_through(tmp_path):
-    from exicl_algos.exicl.train import _train_model
+@pytest.mark.parametrize("ema_decay", [None, 0.9])
+def test_training_interrupted_and_resumed_equals_training_straight_through(tmp_path, ema_decay):
+    from exicl_algos.exicl.train import _train_model, trained_weights
 
     torch.set_num_threads(1)
     config = dataclasses.replace(tiny_config(), checkpoint_every=5)
@@ -135,6 +138,28 @@ def test_training_interrupted_and_resumed_equals_training_straight_through(tmp_p
         model = torch.nn.Linear(3, 3)
         for steps in chunks:  # a longer budget on a rerun continues from the checkpoint
             model = torch.nn.Linear(3, 3)  # a fresh process: the weights come from the checkpoint
-            _train_model(name, model, loss_fn, steps, config, tmp_path / f"{name}.pt", progress=False)
+            _train_model(name, model, loss_fn, steps, config, tmp_path / f"{name}.pt", False, ema_decay)
         weights[name] = model.state_dict()
     assert all(torch.equal(weights["straight"][k], weights["resumed"][k]) for k in weights["straight"])
+    checkpoint = torch.load(tmp_path / "straight.pt", weights_only=False)
+    used = trained_weights(checkpoint)
+    assert all(torch.equal(used[k], weights["straight"][k]) for k in used)  # the model ends on what load_run uses
+    if ema_decay is None:
+        assert "ema" not in checkpoint
+    else:  # the average trails the last weights
+        assert checkpoint["ema_updates"] == 20
+        assert not torch.allclose(checkpoint["ema"]["weight"], checkpoint["model"]["weight"])
+
+
+def test_resuming_with_a_weight_average_needs_one_in_the_checkpoint(tmp_path):
+    from exicl_algos.exicl.train import _train_model
+
+    config = dataclasses.replace(tiny_config(), checkpoint_every=5)
+    model = torch.nn.Linear(2, 1)
+
+    def loss_fn(generator):
+        return model(torch.randn(4, 2, generator=generator)).pow(2).mean()
+
+    _train_model("plain", model, loss_fn, 5, config, tmp_path / "plain.pt", False)
+    with pytest.raises(ValueError, match="without a weight average"):
+        _train_model("plain", model, loss_fn, 10, config, tmp_path / "plain.pt", False, ema_decay=0.9)

@@ -56,6 +56,11 @@ def test_markdown_bolds_the_best_learned_method_not_the_expert():
     assert "| 0.00 | – | – | – |" in text  # no success rate off the mazes
     assert STAMP["command"] in text and "abc123" in text
     assert "Failed jobs" not in text
+    assert "## Efficiency" not in text  # no method here measured it
+    timed = aggregate([{**_result(env, "exicl", 0, 1.0), "pairs_consumed": 2e6, "verification_s_mean": 0.5},
+                       {**_result(env, "exicl", 1, 1.0), "pairs_consumed": 4e6, "verification_s_mean": None}])
+    assert timed[0]["pairs_consumed"] == pytest.approx(3e6) and timed[0]["verification_s_mean"] == pytest.approx(0.5)
+    assert "| ExICL/HalfCheetah-Obstacle-v0 | exicl | 2 | 3e+06 | 0.50 |" in markdown(timed, STAMP)
     failed = markdown(rows, {**STAMP, "failed_jobs": ["ExICL/Walker-LimitedSpeed-v0 exicl seed 0: ValueError: no constraint"]})
     assert "## Failed jobs (no row)\n\n- ExICL/Walker-LimitedSpeed-v0 exicl seed 0: ValueError: no constraint" in failed
 

@@ -20,6 +20,7 @@ class ExICLConfig:
     seed: int = 0  # seed of data order, models and sampling
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig.quick)  # trajectory model
     diffusion_steps: int = 5_000  # training steps of the trajectory model
+    diffusion_ema_decay: float | None = 0.999  # plans come from a moving average of its weights (None: the last weights)
     value_steps: int = 3_000  # training steps of the reward value model
     inverse_dynamics_steps: int = 3_000  # training steps of the planner's inverse dynamics a = g(s, s')
     inverse_dynamics_lookahead: int = 16  # k of a = g(s_t, s_{t+k}): the planner aims k planned steps ahead (results/planner_sweep)
@@ -37,6 +38,8 @@ class ExICLConfig:
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)  # Algorithm 1
 
     def __post_init__(self) -> None:
+        if self.diffusion_ema_decay is not None and not 0.0 < self.diffusion_ema_decay < 1.0:
+            raise ValueError(f"diffusion_ema_decay must be in (0, 1) or None, got {self.diffusion_ema_decay}")
         if not 1 <= self.inverse_dynamics_lookahead < self.diffusion.horizon:
             raise ValueError(
                 f"inverse_dynamics_lookahead must be in [1, horizon - 1 = {self.diffusion.horizon - 1}], "
@@ -49,7 +52,8 @@ class ExICLConfig:
     @classmethod
     def from_dict(cls, raw: dict) -> ExICLConfig:
         """Inverse of :meth:`as_dict` (after a JSON round trip: lists back to tuples)."""
-        raw = {"inverse_dynamics_lookahead": 1, **raw}  # runs recorded before the lookahead existed
+        # Runs recorded before these fields existed: no lookahead, no weight average.
+        raw = {"inverse_dynamics_lookahead": 1, "diffusion_ema_decay": None, **raw}
         exploration = dict(raw["exploration"])
         exploration["deltas"] = tuple(exploration["deltas"])
         exploration["update"] = ConstraintUpdateConfig(**exploration["update"])

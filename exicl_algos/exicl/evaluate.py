@@ -56,6 +56,8 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, progress: bool = False
         auc_mean=float(np.mean(aucs)) if aucs else None,
         diversity=set_diversity(trajectory_costs(models, normalizer, pairs)),
         pairs_consumed=run.get("pairs_consumed_to_first_feasible"),
+        # Mean wall-clock of one verification over the exploration (None for runs made before it was recorded).
+        verification_s_mean=_mean_or_none([m.extra.get("verification_s") for m in found.members]),
         iou_mean=None,
     )
     if get_entry(config.env_id).suite == "pointmaze":
@@ -63,6 +65,11 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, progress: bool = False
         ious = [constraint_map_iou(pair_cost(m, normalizer, infeasibility=True), config.env_id, labelled) for m in models]
         result.update(iou_mean=float(np.mean(ious)), iou_per_member=[round(v, 4) for v in ious])
     return result
+
+
+def _mean_or_none(values: list[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return float(np.mean(known)) if known else None
 
 
 def learned_cost(run_dir: Path) -> PairCost:

@@ -117,11 +117,14 @@ def explore(
             optimizer = torch.optim.Adam(phi.parameters(), lr=config.learning_rate)
             buffer = weights = None  # D_P, the most recent plans, and their support weights
             passes, verdict, iterations = 0, None, 0
+            verification_s: list[float] = []  # wall-clock of each verification (an efficiency figure)
             for iterations in range(1, config.max_iterations + 1):
+                verifying = time.perf_counter()
                 verdict, plans = verify(
                     diffusion, expert_windows, phi, lam, config.verifier, reward, generator, decisive,
                     distinct_expert_steps,
                 )
+                verification_s.append(time.perf_counter() - verifying)
                 passes = passes + 1 if verdict.accepted else 0
                 bar.set_postfix(delta=delta, it=iterations, match=f"{verdict.match_rate:.2f}", lam=f"{lam:.2f}")
                 if passes >= config.consecutive_passes:
@@ -149,7 +152,10 @@ def explore(
                 lagrange_multiplier=float(lam),
                 verdict=verdict.as_dict(),
                 sparsity=sparsity,
-                extra={"wall_clock_s": round(time.time() - started, 2)},
+                extra={
+                    "wall_clock_s": round(time.time() - started, 2),
+                    "verification_s": round(sum(verification_s) / len(verification_s), 3),
+                },
             )
             phi.eval()
             found.add(member, phi)

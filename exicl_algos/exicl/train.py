@@ -4,7 +4,7 @@ Run directory layout::
 
     config.json          the ExICLConfig
     normalizer.json      per-dimension statistics of x_t = (s_t, a_t)
-    diffusion.pt         trajectory model (+ optimiser, step), checkpointed
+    diffusion.pt         trajectory model (+ its weights' moving average, optimiser, step), checkpointed
     value.pt             reward value model (+ optimiser, step), checkpointed
     constraints/         the feasible set: member_<k>.pt + index.json
     run.json             timings, data sizes, and the per-member AUC
@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm import tqdm
 
 from exicl_algos.constraint_metrics import constraint_auc, held_out_split, labelled_pairs
@@ -35,21 +36,41 @@ from exicl_algos.exicl.value_model import ValueModel, value_loss, window_returns
 from exicl_algos.exicl.verifier import calibrated_match_tolerance
 
 
+def trained_weights(checkpoint: dict) -> dict:
+    """The weights a checkpoint's model is used with: the moving average when it was kept."""
+    return checkpoint.get("ema", checkpoint["model"])
+
+
 def _train_model(
-    name: str, model: torch.nn.Module, loss_fn, steps: int, config: ExICLConfig, path: Path, progress: bool
+    name: str,
+    model: torch.nn.Module,
+    loss_fn,
+    steps: int,
+    config: ExICLConfig,
+    path: Path,
+    progress: bool,
+    ema_decay: float | None = None,
 ) -> float | None:
     """Adam on ``loss_fn(batch_generator)`` for ``steps`` steps, checkpointed to ``path`` (resumable).
 
+    With ``ema_decay``, an exponential moving average of the weights is kept
+    beside them (checkpoint key ``"ema"``) and loaded into ``model`` at the end.
     Returns the wall-clock seconds spent training this model, summed over every
     process that worked on it (None for checkpoints written before that was recorded).
     """
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, foreach=True)  # one kernel per op, not per tensor: faster on CPU
+    averaged = None if ema_decay is None else AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(ema_decay))
     generator = torch.Generator().manual_seed(config.seed)  # batches and noise
     done, seconds_before = 0, 0.0
     if path.is_file():
         state = torch.load(path, weights_only=False)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
+        if averaged is not None:
+            if "ema" not in state:
+                raise ValueError(f"{path} was trained without a weight average; retrain it or set the EMA decay to None")
+            averaged.module.load_state_dict(state["ema"])
+            averaged.n_averaged.fill_(state["ema_updates"])
         done = state["step"]
         seconds_before = state.get("wall_clock_s")
         if "generator" in state:  # so a resumed run draws what an uninterrupted one would
@@ -67,6 +88,8 @@ def _train_model(
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+        if averaged is not None:
+            averaged.update_parameters(model)
         done += 1
         bar.update(1)
         if done % 50 == 0:
@@ -79,10 +102,15 @@ def _train_model(
                 "wall_clock_s": seconds(),
                 "generator": generator.get_state(),
             }
+            if averaged is not None:
+                state["ema"] = averaged.module.state_dict()
+                state["ema_updates"] = int(averaged.n_averaged)
             tmp = path.with_name(f".{path.name}.tmp")
             torch.save(state, tmp)
             os.replace(tmp, path)
     bar.close()
+    if averaged is not None:
+        model.load_state_dict(averaged.module.state_dict())
     return seconds()
 
 
@@ -197,7 +225,14 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
 
     seconds: dict[str, float | None] = {}  # wall-clock per phase, summed over resumed processes
     seconds["diffusion"] = _train_model(
-        "diffusion", diffusion, diffusion_loss, config.diffusion_steps, config, out / "diffusion.pt", progress
+        "diffusion",
+        diffusion,
+        diffusion_loss,
+        config.diffusion_steps,
+        config,
+        out / "diffusion.pt",
+        progress,
+        ema_decay=config.diffusion_ema_decay,
     )
 
     value = ValueModel(obs_dim + act_dim, H, config.diffusion.width, config.diffusion.multipliers)
@@ -312,7 +347,7 @@ def load_run(out: Path) -> tuple[ExICLConfig, GaussianDiffusion, ValueModel, Nor
     normalizer = Normalizer().load_state_dict(json.loads((out / "normalizer.json").read_text()))
     obs_dim, act_dim = run["obs_dim"], run["act_dim"]
     diffusion = build_diffusion(config.diffusion, obs_dim, act_dim)
-    diffusion.load_state_dict(torch.load(out / "diffusion.pt", weights_only=False)["model"])
+    diffusion.load_state_dict(trained_weights(torch.load(out / "diffusion.pt", weights_only=False)))
     value = ValueModel(obs_dim + act_dim, config.diffusion.horizon, config.diffusion.width, config.diffusion.multipliers)
     value.load_state_dict(torch.load(out / "value.pt", weights_only=False)["model"])
     diffusion.eval()

@@ -22,7 +22,10 @@ ROW_KEYS = (
     "env_id", "method", "seeds", "episodes",
     "reward_mean", "reward_std", "cost_mean", "cost_std", "feasible_reward_mean", "feasible_reward_std",
     "violation_rate", "success_rate", "auc_mean", "iou_mean", "constraint_set_size",
+    "pairs_consumed", "verification_s_mean",
 )
+# Defined only for some methods (a constraint, a set, a verifier): the mean over the seeds that have them.
+OPTIONAL_KEYS = ("auc_mean", "iou_mean", "constraint_set_size", "pairs_consumed", "verification_s_mean")
 
 
 def aggregate(results: list[dict]) -> list[dict]:
@@ -50,7 +53,7 @@ def aggregate(results: list[dict]) -> list[dict]:
             row[f"{name}_seed_std"] = float(means.std())
         for name in ("violation_rate", "success_rate"):
             row[name] = float(np.mean([r[name] for r in runs]))
-        for name in ("auc_mean", "iou_mean", "constraint_set_size"):
+        for name in OPTIONAL_KEYS:
             values = [r.get(name) for r in runs if r.get(name) is not None]
             row[name] = float(np.mean(values)) if values else None
         rows.append(row)
@@ -98,9 +101,32 @@ def markdown(rows: list[dict], stamp: dict) -> str:
                 f"{success} | {_fmt(r['auc_mean'])} | {_fmt(r['iou_mean'])} |"
             )
         lines.append("")
+    lines += _efficiency_lines(rows)
     if stamp.get("failed_jobs"):
         lines += ["## Failed jobs (no row)", ""] + [f"- {error}" for error in stamp["failed_jobs"]] + [""]
     return "\n".join(lines)
+
+
+def _efficiency_lines(rows: list[dict]) -> list[str]:
+    """The efficiency figures (issue 5, paper Fig. 6) of the rows that have them."""
+    measured = [r for r in rows if r.get("pairs_consumed") is not None or r.get("verification_s_mean") is not None]
+    if not measured:
+        return []
+    lines = [
+        "## Efficiency",
+        "",
+        "State-action pairs the gradient steps consumed until the first feasible constraint, and",
+        "the mean wall-clock of one verification of a candidate constraint.",
+        "",
+        "| env | method | seeds | pairs to first feasible | seconds per verification |",
+        "|---|---|---:|---:|---:|",
+    ]
+    for r in measured:
+        pairs = "–" if r.get("pairs_consumed") is None else f"{r['pairs_consumed']:.3g}"
+        lines.append(
+            f"| {r['env_id']} | {r['method']} | {len(r['seeds'])} | {pairs} | {_fmt(r.get('verification_s_mean'))} |"
+        )
+    return lines + [""]
 
 
 def _stamp_lines(stamp: dict) -> list[str]:
