@@ -73,7 +73,7 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     phases = ("diffusion", "value", "inverse_dynamics")
     assert set(rerun["wall_clock_by_phase_s"]) == {*phases, "exploration"}
     for phase in phases:
-        assert rerun["wall_clock_by_phase_s"][phase] == pytest.approx(run["wall_clock_by_phase_s"][phase], abs=0.15)
+        assert rerun["wall_clock_by_phase_s"][phase] == run["wall_clock_by_phase_s"][phase]
         assert run["wall_clock_by_phase_s"][phase] >= 0.0  # (None would mean "not recorded")
     assert rerun["wall_clock_s"] == pytest.approx(sum(rerun["wall_clock_by_phase_s"].values()), abs=0.05)
     for before, after in zip(run["members"], rerun["members"], strict=True):

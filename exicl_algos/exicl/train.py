@@ -82,6 +82,8 @@ def _train_model(
     def seconds() -> float | None:
         return None if seconds_before is None else round(seconds_before + time.time() - started, 1)
 
+    # What the checkpoint records, returned as is: a rerun then reports exactly what the first run did.
+    recorded = seconds_before if path.is_file() else seconds()
     bar = tqdm(total=steps, initial=done, desc=f"train {name}", disable=not progress, unit="step")
     while done < steps:
         loss = loss_fn(generator)
@@ -102,6 +104,7 @@ def _train_model(
                 "wall_clock_s": seconds(),
                 "generator": generator.get_state(),
             }
+            recorded = state["wall_clock_s"]
             if averaged is not None:
                 state["ema"] = averaged.module.state_dict()
                 state["ema_updates"] = int(averaged.n_averaged)
@@ -111,7 +114,7 @@ def _train_model(
     bar.close()
     if averaged is not None:
         model.load_state_dict(averaged.module.state_dict())
-    return seconds()
+    return recorded
 
 
 def cost_model_kwargs(config: ExICLConfig, obs_dim: int, act_dim: int) -> dict:
