@@ -30,12 +30,12 @@ On L it does not bind: 50 of 2048 starts were decisive, and the members were
 accepted in 2-4 loops (AUC 0.42-0.49). On 2Walls the delta = 0 round hit its
 40-loop cap (``results/diffusion_ema/``).
 
-The match test itself is weak on the mazes (``results/verifier_power/``).
-Plans that enter a constrained cell lie about as close to the experts as plans
-that do not: median divergence 0.127 against 0.117 on 2Walls, where 42% of
-reward-only plans break the constraint. At tolerance 0.5, 76-96% of the
-breaking plans match. The cells border the expert routes, so breaking one is a
-small distance. A stronger acceptance test is the open problem.
+From random expert starts the match test is blind on the mazes
+(``results/verifier_diagnosis/``, EMA models). 88-98% of the reward-only plans
+that enter a constrained cell still match, because they graze cells that
+border the expert routes. From decisive starts they are caught (0-15% match),
+but on UMaze and L half of the clean plans fail there too. A stronger
+acceptance test is the open problem.
 
 The candidate is accepted when ``match_rate >= required_match_rate``,
 ``expert_cost <= expert_step_cost * sum_t gamma^t`` (the experts stay feasible;
