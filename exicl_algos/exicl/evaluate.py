@@ -16,7 +16,12 @@ from exicl_envs.registry import get_entry
 
 def run_planner(run_dir: Path, seed: int, select: str | int = "largest_delta") -> DiffusionPlanner:
     """The run's planner, guided by the selected member of its constraint set (as ``exicl evaluate`` plays it)."""
-    config, diffusion, value, normalizer, found, run = load_run(run_dir)
+    return _planner(run_dir, load_run(run_dir), seed, select)
+
+
+def _planner(run_dir: Path, loaded: tuple, seed: int, select: str | int) -> DiffusionPlanner:
+    """:func:`run_planner` on what :func:`load_run` returned for ``run_dir``."""
+    config, diffusion, value, normalizer, found, run = loaded
     if not found.feasible():
         raise ValueError(
             f"{run_dir}: the exploration accepted none of its {len(found.members)} candidate constraints "
@@ -39,8 +44,9 @@ def run_planner(run_dir: Path, seed: int, select: str | int = "largest_delta") -
 
 def evaluate_run(run_dir: Path, episodes: int, seed: int, progress: bool = False, select: str | int = "largest_delta") -> dict:
     """Metrics of the planner guided by the selected constraint, plus the set's figures."""
-    planner = run_planner(run_dir, seed, select)  # first: it explains a set with nothing accepted
-    config, _, _, normalizer, found, run = load_run(run_dir)
+    loaded = load_run(run_dir)
+    planner = _planner(run_dir, loaded, seed, select)  # first: it explains a set with nothing accepted
+    config, _, _, normalizer, found, run = loaded
     member, _ = found.select(select)
     result = evaluate_batched_policy(config.env_id, planner, episodes, seed=seed, progress=progress)
     accepted = found.feasible()
