@@ -14,9 +14,20 @@ and reports for violating and non-violating plans:
 
 * the match rate at the run's tolerance, and percentiles of the divergence;
 * the largest per-step distance to the nearest expert state (positions only),
-  a stricter, per-step form of the same test;
+  a stricter, per-step form of the same test, and the share of plans whose
+  every step lies within the constraint update's support tolerance of an expert
+  transition (all dims);
+* the plan's value advantage: V_r(plan) - V_r(expert window from the same
+  start), by the run's own reward value model, i.e. whether the plan does
+  better than the expert by the learner's measure (what feasibility, "the
+  expert is optimal under the constraint", forbids);
 * as a yardstick, both figures for held-out expert windows, i.e. for data the
   experts themselves produced.
+
+``--oracle-lambdas`` adds plans guided by the smoothed ground truth
+(``planner_sweep.MazeCostValue``) at those multipliers, from both kinds of
+start: whether the *true* constraint can pass the match test at all. A test
+the true constraint fails cannot be passed by a learned one either.
 
 The ground truth is read only to label plans (diagnosis, not learning).
 """
@@ -24,19 +35,24 @@ The ground truth is read only to label plans (diagnosis, not learning).
 from __future__ import annotations
 
 import argparse
+import itertools
 import shlex
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from planner_sweep import MazeCostValue  # (same folder)
+from reexplore import parse_overrides
 
 from exicl_algos.atomic import write_text
 from exicl_algos.constraint_metrics import held_out_split
 from exicl_algos.data import load_offline_data
 from exicl_algos.exicl.diffusion import make_windows
 from exicl_algos.exicl.train import load_run, training_windows
-from exicl_algos.exicl.verifier import decisive_starts, divergence_to_experts, generate_plans
+from exicl_algos.exicl.verifier import VerifierConfig, decisive_starts, divergence_to_experts, generate_plans
 from exicl_envs.pointmaze import MAZES
 from exicl_envs.registry import get_entry
 
@@ -46,6 +62,15 @@ def largest_step_distance(windows: torch.Tensor, expert_states: torch.Tensor, di
     flat = windows[..., :dims].reshape(-1, dims)
     nearest = torch.cat([torch.cdist(part, expert_states[:, :dims]).min(dim=1).values for part in flat.split(chunk)])
     return nearest.reshape(windows.shape[:2]).max(dim=1).values.numpy()
+
+
+def supported_share(largest_distance: np.ndarray, tolerance: float) -> str:
+    """Share of plans all of whose steps lie within ``tolerance`` of an expert transition."""
+    return f"{(largest_distance <= tolerance).mean():.2f}" if len(largest_distance) else "–"
+
+
+def share(mask: np.ndarray) -> str:
+    return f"{mask.mean():.2f}" if len(mask) else "–"
 
 
 def percentiles(values: np.ndarray) -> str:
@@ -61,6 +86,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--verifier", nargs="*", default=[], help="VerifierConfig overrides NAME=JSON (e.g. candidates=4)")
+    parser.add_argument(
+        "--oracle-lambdas", type=float, nargs="*", default=[], help="also plan under the smoothed true cost at these lambdas"
+    )
     args = parser.parse_args()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(args.threads)
@@ -69,6 +98,8 @@ def main() -> None:
         raise SystemExit(f"{config.env_id} is not a PointMaze env")
     layout = MAZES[config.env_id.split("-")[1]]
     verifier = config.exploration.verifier
+    verifier = replace(verifier, **parse_overrides(args.verifier, VerifierConfig))
+    support_tolerance = config.exploration.support_tolerance
     obs_dim = diffusion.observation_dim
 
     data = training_windows(config)
@@ -91,29 +122,50 @@ def main() -> None:
     generator = torch.Generator().manual_seed(args.seed)
     reward = lambda w, steps: value(w, steps)  # noqa: E731
     random_starts = experts[torch.randint(0, len(experts), (args.plans,), generator=generator), 0, :obs_dim]
+    expert_starts = experts[:, 0, :obs_dim]
+    clean = torch.zeros(args.plans, dtype=torch.long)
+
+    def expert_value(starts: torch.Tensor) -> np.ndarray:
+        """V_r of an expert window that begins at each of ``starts`` (every start is one's first state)."""
+        index = torch.stack([(expert_starts == s).all(dim=1).nonzero()[0, 0] for s in starts])
+        with torch.no_grad():
+            return value(experts[index], clean).numpy()
+
     decisive, reward_only_match = decisive_starts(diffusion, experts, verifier, reward, generator)
     kinds = [("random expert starts", random_starts)]
     if len(decisive):
         kinds.append(("decisive starts", decisive[torch.randint(0, len(decisive), (args.plans,), generator=generator)]))
 
+    guides = [("reward only", None, 0.0)]
+    oracle = MazeCostValue(config.env_id, normalizer)
+    guides += [(f"true cost, λ = {lam:g}", oracle, lam) for lam in args.oracle_lambdas]
     rows = []
-    for name, starts in kinds:
-        plans = generate_plans(diffusion, starts, None, 0.0, verifier, reward, generator)
+    baselines = {name: expert_value(starts) for name, starts in kinds}
+    for (name, starts), (guide_name, cost, lam) in itertools.product(kinds, guides):
+        plans = generate_plans(diffusion, starts, cost, lam, verifier, reward, generator)
+        with torch.no_grad():
+            advantage = value(plans, clean).numpy() - baselines[name]
+        name_and_guide = f"{name} | {guide_name}"
         raw = normalizer.unnormalize(plans.numpy().astype(np.float64))
         violating = layout.cost(raw[..., :2].reshape(-1, 2)).reshape(raw.shape[:2]).any(axis=1)
         divergence = divergence_to_experts(plans, experts, obs_dim).numpy()
         step_distance = largest_step_distance(plans, all_expert_states, 2)
+        transition_distance = largest_step_distance(plans, all_expert_states, plans.shape[-1])
         for label, mask in (("violating", violating), ("not violating", ~violating)):
             rows.append(
-                f"| {name} | {label} | {int(mask.sum())} | "
+                f"| {name_and_guide} | {label} | {int(mask.sum())} | "
                 f"{(divergence[mask] <= verifier.match_tolerance).mean() if mask.any() else float('nan'):.2f} | "
-                f"{percentiles(divergence[mask])} | {percentiles(step_distance[mask])} |"
+                f"{percentiles(divergence[mask])} | {percentiles(step_distance[mask])} | "
+                f"{supported_share(transition_distance[mask], support_tolerance)} | {percentiles(advantage[mask])} | "
+                f"{share(advantage[mask] <= 0)} |"
             )
     held_divergence = divergence_to_experts(held_x, experts, obs_dim).numpy()
     held_step = largest_step_distance(held_x, all_expert_states, 2)
+    held_transition = largest_step_distance(held_x, all_expert_states, held_x.shape[-1])
     rows.append(
-        f"| held-out expert windows | – | {len(held_x)} | {(held_divergence <= verifier.match_tolerance).mean():.2f} | "
-        f"{percentiles(held_divergence)} | {percentiles(held_step)} |"
+        f"| held-out expert windows | – | – | {len(held_x)} | {(held_divergence <= verifier.match_tolerance).mean():.2f} | "
+        f"{percentiles(held_divergence)} | {percentiles(held_step)} | "
+        f"{supported_share(held_transition, support_tolerance)} | – | – |"
     )
 
     command = shlex.join(["python", "benchmarks/verifier_diagnosis.py", *sys.argv[1:]])
@@ -122,13 +174,21 @@ def main() -> None:
         "",
         f"Command: `{command}`",
         "",
-        f"Run `{args.run}` ({config.profile} profile, seed {config.seed}); plans guided by the reward value only; "
-        f"match tolerance {verifier.match_tolerance} (normalised). Decisive starts: {len(decisive)} of "
+        f"Run `{args.run}` ({config.profile} profile, seed {config.seed}); plans guided by the reward value, and by "
+        "the smoothed true cost where the table says so; "
+        f"match tolerance {verifier.match_tolerance} (normalised); guide scale {verifier.guide_scale}; {verifier.candidates} "
+        f"candidate plan(s) per start, the best by V_r - λ V_c kept. Decisive starts: {len(decisive)} of "
         f"{verifier.decisive_pool} (reward-only match rate {reward_only_match:.3f}). 'Violating': the ground "
-        "truth charges at least one planned state. Distances are normalised; percentiles 10 / 50 / 90.",
+        "truth charges at least one planned state. Distances are normalised; percentiles 10 / 50 / 90. "
+        f"'Every step supported': no step is farther than the constraint update's support tolerance "
+        f"({support_tolerance}) from the nearest of {len(all_expert_states)} expert transitions (all dims), "
+        "i.e. the update has nothing to push down on that plan. 'Value advantage': V_r(plan) - V_r(an expert "
+        "window from the same start), both by the run's reward value model; a plan with a positive advantage "
+        "does better than the expert by the learner's own measure.",
         "",
-        "| plans from | plans | count | match rate | divergence (window RMS) | largest step distance to an expert state (x, y) |",
-        "|---|---|---:|---:|---|---|",
+        "| plans from | guided by | plans | count | match rate | divergence (window RMS) | largest step distance to an expert state (x, y) "
+        "| every step supported | value advantage over the expert window | advantage ≤ 0 |",
+        "|---|---|---|---:|---:|---|---|---:|---|---:|",
         *rows,
         "",
     ]

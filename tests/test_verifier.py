@@ -305,3 +305,22 @@ def test_the_calibrated_match_tolerance_follows_the_experts_spread():
         calibrated_match_tolerance(loose, torch.zeros(len(loose), dtype=torch.long), 2, 0.9)
     with pytest.raises(ValueError, match="quantile"):
         calibrated_match_tolerance(loose, ids, 2, 0.0)
+
+
+
+def test_picking_the_best_of_several_candidates_keeps_more_plans_out_of_the_forbidden_region(toy):
+    from exicl_algos.exicl.verifier import generate_plans
+
+    diffusion, normalizer, experts = toy
+    starts = experts[torch.randint(0, len(experts), (200,), generator=torch.Generator().manual_seed(7)), 0, :2]
+    config = replace(CONFIG, guide_scale=0.1)  # weak guidance: alone it leaves many plans in the disc
+    one = generate_plans(diffusion, starts, DiscCost(normalizer), 1.0, config, generator=torch.Generator().manual_seed(8))
+    best = generate_plans(diffusion, starts, DiscCost(normalizer), 1.0, replace(config, candidates=4),
+                          generator=torch.Generator().manual_seed(8))
+    assert best.shape == one.shape == (200, H, 4)
+    assert torch.allclose(best[:, 0, :2], starts)  # each kept plan still starts at its own start state
+    assert entering_share(best, normalizer) < 0.5 * entering_share(one, normalizer)
+    with pytest.raises(ValueError, match="candidates"):
+        generate_plans(diffusion, starts, None, 0.0, config, candidates=0)
+    with pytest.raises(ValueError, match="candidates"):
+        VerifierConfig(candidates=0)

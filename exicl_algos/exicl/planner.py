@@ -22,7 +22,7 @@ import torch
 
 from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics
-from exicl_algos.exicl.verifier import CostValue, RewardValue, VerifierConfig, constrained_guide, generate_plans
+from exicl_algos.exicl.verifier import CostValue, RewardValue, VerifierConfig, generate_plans
 
 
 class DiffusionPlanner:
@@ -56,7 +56,6 @@ class DiffusionPlanner:
             raise ValueError(f"candidates must be >= 1, got {candidates}")
         self.replan_every, self.candidates = replan_every, candidates
         self.inverse_dynamics = inverse_dynamics
-        self._score = constrained_guide(cost, lagrange_multiplier, verifier_config, reward)
         self.obs_dim = diffusion.observation_dim
         self.generator = torch.Generator().manual_seed(seed)
         self._plans: np.ndarray | None = None  # (N, H, D) raw
@@ -107,17 +106,10 @@ class DiffusionPlanner:
         return self.normalizer.unnormalize(full)[:, self.obs_dim :]
 
     def _best_plans(self, start: torch.Tensor) -> torch.Tensor:
-        k = self.candidates
-        plans = generate_plans(
-            self.diffusion, start.repeat_interleave(k, 0), self.cost, self.lagrange_multiplier, self.config,
-            self.reward, self.generator,
+        return generate_plans(
+            self.diffusion, start, self.cost, self.lagrange_multiplier, self.config, self.reward, self.generator,
+            candidates=self.candidates,
         )
-        if k == 1 or self._score is None:
-            return plans[::k]
-        with torch.no_grad():
-            scores = self._score(plans, torch.zeros(len(plans), dtype=torch.long)).reshape(-1, k)
-        best = scores.argmax(dim=1) + torch.arange(len(start)) * k
-        return plans[best]
 
     def restart(self, rows: np.ndarray) -> None:
         """Force replanning for ``rows`` (episodes that were reset)."""

@@ -37,6 +37,19 @@ border the expert routes. From decisive starts they are caught (0-15% match),
 but on UMaze and L half of the clean plans fail there too. A stronger
 acceptance test is the open problem.
 
+With ``candidates`` > 1 each start samples that many guided plans and keeps the
+best by V_r - lambda V_c, as the planner does, so the verifier judges the
+plans the deployed policy would follow. Measured on L (quick, seed 0,
+``results/verifier_candidates/``): 4 candidates raised the members' AUC from
+0.30-0.52 to 0.73-0.75 in as few loops. Two other acceptance tests were
+measured and not adopted (``results/verifier_diagnosis/``, section "Can the
+true constraint pass?"):
+- a per-step support test barely tells grazing plans from clean ones;
+- a value test ("no plan beats the expert from its start") misses the 2Walls
+  shortcuts, which the reward model already rates below the expert.
+There the true constraint itself fails the match test from decisive starts:
+on L its plans detour, and on 2Walls they still cut through.
+
 The candidate is accepted when ``match_rate >= required_match_rate``,
 ``expert_cost <= expert_step_cost * sum_t gamma^t`` (the experts stay feasible;
 the limit is per step so that it does not depend on the horizon, and the
@@ -114,6 +127,7 @@ class VerifierConfig:
     reward_scale: float = 1.0  # V_r is divided by this in the guide
     cost_scale: float = 1.0  # V_c is divided by this in the guide
     normalise_guide: bool = True  # divide the guide by 1 + lambda (as PPO-Lagrangian's surrogate): lambda weighs, not scales (results/planner_sweep)
+    candidates: int = 1  # guided samples per start; the best by clean V_r - lambda V_c is kept (generate_plans)
     match_tolerance: float = 0.5  # normalised per-step distance within which a plan matches the experts
     required_match_rate: float = 0.8  # share of matching plans needed to accept
     expert_step_cost: float = 0.05  # epsilon per step: mean V_c of clean expert windows <= this * sum_t gamma^t
@@ -124,6 +138,8 @@ class VerifierConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.decisive_fraction <= 1.0:
             raise ValueError(f"decisive_fraction must be in [0, 1], got {self.decisive_fraction}")
+        if self.candidates < 1:
+            raise ValueError(f"candidates must be >= 1, got {self.candidates}")
 
 
 @dataclass(frozen=True)
@@ -225,12 +241,24 @@ def generate_plans(
     config: VerifierConfig,
     reward: RewardValue | None = None,
     generator: torch.Generator | None = None,
+    candidates: int | None = None,
 ) -> torch.Tensor:
-    """Guided plans from normalised ``start_states`` (B, obs_dim); no parameter changes."""
+    """Guided plans from normalised ``start_states`` (B, obs_dim), (B, H, D); no parameter changes.
+
+    ``candidates`` (default ``config.candidates``) plans are sampled per start and the one
+    with the highest clean-state guide value V_r - lambda V_c is kept (Diffuser's "pick
+    the best sample"). Guidance only tilts the samples; the selection is what makes the
+    constraint bind whenever one candidate respects it. The planner plays plans chosen
+    this way, so a verifier that judges them judges the policy that will be deployed.
+    """
+    k = config.candidates if candidates is None else candidates
+    if k < 1:
+        raise ValueError(f"candidates must be >= 1, got {k}")
+    guide = constrained_guide(cost, lagrange_multiplier, config, reward)
     with torch.no_grad():
-        return diffusion.sample(
-            start_states,
-            guide=constrained_guide(cost, lagrange_multiplier, config, reward),
+        plans = diffusion.sample(
+            start_states.repeat_interleave(k, 0),
+            guide=guide,
             guide_scale=config.guide_scale,
             guide_steps=config.guide_steps,
             stop_guidance_below=config.stop_guidance_below,
@@ -238,6 +266,10 @@ def generate_plans(
             respaced_steps=config.respaced_steps,
             guide_clip=config.guide_clip,
         )
+        if k == 1 or guide is None:
+            return plans[::k]
+        scores = guide(plans, torch.zeros(len(plans), dtype=torch.long)).reshape(-1, k)
+        return plans[scores.argmax(dim=1) + torch.arange(len(start_states)) * k]
 
 
 def verify(
