@@ -1,0 +1,100 @@
+"""Which part of a PointMaze constraint does a learned cost capture? AUC split by region.
+
+    python benchmarks/auc_by_region.py --run runs/dev/2walls_k4 --run runs/dev/l_k4 \
+        --out results/verifier_candidates/auc_by_region.md
+
+The AUC that ``exicl evaluate`` reports (``constraint_metrics.labelled_pairs``)
+pools two kinds of charged pairs: those whose next position overlaps a
+constrained cell, and those that only touch an outer wall. Here each kind is
+scored on its own against all uncharged pairs. An AUC below 0.5 on the cells
+means that the learned cost charges the constrained cells *less* than
+the allowed states. No multiplier can then steer a planner out of them.
+
+Reads the ground truth (evaluation only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from exicl_algos.atomic import write_text
+from exicl_algos.constraint_metrics import evaluation_trajectories
+from exicl_algos.data import load_offline_data
+from exicl_algos.methods import get_method
+from exicl_algos.metrics import roc_auc
+from exicl_envs.pointmaze import MAZES
+
+
+def region_aucs(run: Path) -> dict:
+    """The run's largest-delta member scored on cell pairs, wall-only pairs and all charged pairs."""
+    config = json.loads((run / "config.json").read_text())
+    env_id = config["env_id"]
+    layout = MAZES[env_id.split("-")[1]]
+    trajectories, _ = evaluation_trajectories(
+        load_offline_data(env_id, with_costs=True), config["held_out_fraction"], config["seed"]
+    )
+    pairs = np.concatenate([np.concatenate([t.observations[:-1], t.actions], 1) for t in trajectories])
+    next_positions = np.concatenate([t.observations[1:, :2] for t in trajectories])
+    cell = layout.overlaps_constrained_cell(next_positions)
+    wall_only = layout.touches_outer_wall(next_positions) & ~cell
+    allowed = ~(cell | wall_only)
+    scores = np.asarray(get_method("exicl").cost_fn()(run)(pairs), dtype=np.float64)
+
+    def auc(charged: np.ndarray) -> float | None:
+        keep = charged | allowed
+        return roc_auc(scores[keep], charged[keep]) if charged.any() and allowed.any() else None
+
+    return {
+        "env_id": env_id,
+        "pairs": len(pairs),
+        "cell": int(cell.sum()),
+        "wall_only": int(wall_only.sum()),
+        "auc_all": auc(cell | wall_only),
+        "auc_cells": auc(cell),
+        "auc_walls": auc(wall_only),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", type=Path, action="append", required=True, help="a finished ExICL PointMaze run (repeatable)")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+    rows = []
+    for run in args.run:
+        r = region_aucs(run)
+        rows.append(
+            f"| `{r['env_id']}` | `{run}` | {r['pairs']} | {r['cell']} | {r['wall_only']} | "
+            f"{fmt(r['auc_all'])} | {fmt(r['auc_cells'])} | {fmt(r['auc_walls'])} |"
+        )
+    command = shlex.join(["python", "benchmarks/auc_by_region.py", *sys.argv[1:]])
+    lines = [
+        "# AUC of the largest-δ member, by region",
+        "",
+        f"Command: `{command}`",
+        "",
+        "Pairs: the held-out expert trajectories and every non-expert one (the pairs `exicl evaluate` "
+        "scores). 'Cells': the next position overlaps a constrained cell. 'Walls only': it touches an "
+        "outer wall and no cell. Each AUC sets those charged pairs against every uncharged pair.",
+        "",
+        "| env | run | pairs | cell pairs | wall-only pairs | AUC, all charged | AUC, cells | AUC, walls only |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+        *rows,
+        "",
+    ]
+    write_text(args.out, "\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
