@@ -79,6 +79,15 @@ def test_support_weights_ignore_steps_the_experts_visit():
     assert w[0] == 0.0 and w[1] == pytest.approx(0.5) and w[2] == 1.0
 
 
+def test_support_weights_on_chosen_dims_ignore_the_others():
+    # (x, a): a plan step at an expert position with an action no expert took.
+    experts = torch.tensor([[0.0, 0.0], [1.0, 0.0]])
+    plans = torch.tensor([[0.0, 2.0], [3.0, 0.0]])
+    assert support_weights(plans, experts, tolerance=0.1).tolist() == [1.0, 1.0]
+    state_only = support_weights(plans, experts, tolerance=0.1, dims=torch.tensor([0]))
+    assert state_only.tolist() == [0.0, 1.0]  # only the step away from every expert *state* counts
+
+
 def test_update_ranks_forbidden_states_above_allowed_ones():
     model, experts, plans, stats = trained_model()
     points = torch.cat([experts, plans]).reshape(-1, 4).numpy()

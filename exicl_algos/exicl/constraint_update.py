@@ -83,12 +83,19 @@ def noise_windows(
 
 @torch.no_grad()
 def support_weights(
-    plan_steps: torch.Tensor, expert_steps: torch.Tensor, tolerance: float, chunk: int = 4096
+    plan_steps: torch.Tensor,
+    expert_steps: torch.Tensor,
+    tolerance: float,
+    chunk: int = 4096,
+    dims: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Weight in [0, 1] per plan step: 0 within ``tolerance`` of an expert transition,
-    rising linearly to 1 at twice that distance (normalised units)."""
+    rising linearly to 1 at twice that distance (normalised units). ``dims``: measure
+    the distance on these columns only (default: all)."""
     if plan_steps.numel() == 0:
         return plan_steps.new_zeros(0)
+    if dims is not None:
+        plan_steps, expert_steps = plan_steps[:, dims], expert_steps[:, dims]
     nearest = torch.cat([torch.cdist(part, expert_steps).min(dim=1).values for part in plan_steps.split(chunk)])
     return ((nearest - tolerance) / tolerance).clamp(0.0, 1.0)
 

@@ -52,6 +52,7 @@ class ExplorationConfig:
     plan_buffer: int = 2048  # most recent plans kept for the constraint update
     support_tolerance: float = 0.3  # plan steps within this (normalised) distance of expert data are "supported"
     support_points: int = 20_000  # expert transitions the support test compares against (subsampled)
+    support_on_cost_inputs: bool = False  # measure support on the dims phi reads (its feature_dims), not all of (s, a)
     match_quantile: float | None = None  # set verifier.match_tolerance to this quantile of held-out experts' divergence (None: as given)
     learning_rate: float = 1e-2  # Adam step size of the cost model
     update: ConstraintUpdateConfig = field(default_factory=ConstraintUpdateConfig)
@@ -87,6 +88,9 @@ def explore(
     if expert_steps.shape[0] > config.support_points:
         pick = torch.randperm(expert_steps.shape[0], generator=torch.Generator().manual_seed(0))[: config.support_points]
         expert_steps = expert_steps[pick]
+    # A step is evidence against phi only where phi's own inputs differ from the experts':
+    # with a state-only phi, an unusual action on an expert route says nothing about it.
+    support_dims = initial_cost.feature_dims if config.support_on_cost_inputs else None
     alphas_cumprod = diffusion.alphas_cumprod
     found = FeasibleSet()
     if decisive is None and config.verifier.decisive_fraction > 0:
@@ -131,7 +135,7 @@ def explore(
                     break
                 # A plan's support weights depend on the plan alone: only the new plans are scored.
                 new_weights = support_weights(
-                    plans.reshape(-1, plans.shape[-1]), expert_steps, config.support_tolerance
+                    plans.reshape(-1, plans.shape[-1]), expert_steps, config.support_tolerance, dims=support_dims
                 ).reshape(plans.shape[:2])
                 buffer = (plans if buffer is None else torch.cat([buffer, plans]))[-config.plan_buffer :]
                 weights = (new_weights if weights is None else torch.cat([weights, new_weights]))[-config.plan_buffer :]
