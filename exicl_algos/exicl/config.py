@@ -97,11 +97,6 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
     # The mazes' match tolerance (0.5) was tuned on their 4-dim states; elsewhere it is
     # calibrated from the experts' own spread (verifier.calibrated_match_tolerance).
     match_quantile = None if get_entry(env_id).suite == "pointmaze" else 0.9
-    # On the mazes the quick verifier picks the best of 4 plans per start, as the planner
-    # does (planner_candidates): the members' AUC rose from 0.30-0.80 to 0.73-0.84 on UMaze
-    # and L (results/verifier_candidates/). Elsewhere it is unmeasured and would cost
-    # 4 times the sampling.
-    verifier_candidates = 4 if get_entry(env_id).suite == "pointmaze" else 1
     if profile == "paper":
         return ExICLConfig(
             env_id=env_id,
@@ -134,9 +129,10 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
             lambda_lr=0.5,
             learning_rate=1e-2,
             update=ConstraintUpdateConfig(update_steps=10, batch_size=256, expert_step_cost=0.03),
+            # VerifierConfig.candidates stays 1: on the mazes 4 raised every run's AUC but
+            # left the planner worse on 2 of 4 runs (results/verifier_candidates/).
             verifier=VerifierConfig(
-                n_plans=256, guide_scale=1.0, respaced_steps=10, match_tolerance=0.5, expert_step_cost=0.05,
-                candidates=verifier_candidates,
+                n_plans=256, guide_scale=1.0, respaced_steps=10, match_tolerance=0.5, expert_step_cost=0.05
             ),
         ),
     )

@@ -39,9 +39,10 @@ acceptance test is the open problem.
 
 With ``candidates`` > 1 each start samples that many guided plans and keeps the
 best by V_r - lambda V_c, as the planner does, so the verifier judges the
-plans the deployed policy would follow. Measured on L (quick, seed 0,
-``results/verifier_candidates/``): 4 candidates raised the members' AUC from
-0.30-0.52 to 0.73-0.75 in as few loops. Two other acceptance tests were
+plans the deployed policy would follow. Measured on the mazes (quick,
+``results/verifier_candidates/``): 4 candidates raised the members' AUC on every
+run (L seed 0: 0.30-0.52 to 0.73-0.75) but left the planner worse on 2 of 4 runs
+(L seed 2: 0.62 / 0.80 to 0.23 / 8.69), so the shipped profiles keep 1. Two other acceptance tests were
 measured and not adopted (``results/verifier_diagnosis/``, section "Can the
 true constraint pass?"):
 - a per-step support test barely tells grazing plans from clean ones;
