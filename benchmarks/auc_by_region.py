@@ -17,12 +17,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
+from report_header import report_header  # (same folder)
 
 from exicl_algos.atomic import write_text
 from exicl_algos.constraint_metrics import evaluation_trajectories
@@ -77,12 +76,8 @@ def main() -> None:
             f"| `{r['env_id']}` | `{run}` | {r['pairs']} | {r['cell']} | {r['wall_only']} | "
             f"{fmt(r['auc_all'])} | {fmt(r['auc_cells'])} | {fmt(r['auc_walls'])} |"
         )
-    command = shlex.join(["python", "benchmarks/auc_by_region.py", *sys.argv[1:]])
     lines = [
-        "# AUC of the largest-δ member, by region",
-        "",
-        f"Command: `{command}`",
-        "",
+        *report_header("AUC of the largest-δ member, by region", f"{args.threads} torch thread(s)."),
         "Pairs: the held-out expert trajectories and every non-expert one (the pairs `exicl evaluate` "
         "scores). 'Cells': the next position overlaps a constrained cell. 'Walls only': it touches an "
         "outer wall and no cell. Each AUC sets those charged pairs against every uncharged pair.",

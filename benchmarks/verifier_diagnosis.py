@@ -64,12 +64,8 @@ def largest_step_distance(windows: torch.Tensor, expert_states: torch.Tensor, di
     return nearest.reshape(windows.shape[:2]).max(dim=1).values.numpy()
 
 
-def supported_share(largest_distance: np.ndarray, tolerance: float) -> str:
-    """Share of plans all of whose steps lie within ``tolerance`` of an expert transition."""
-    return f"{(largest_distance <= tolerance).mean():.2f}" if len(largest_distance) else "–"
-
-
 def share(mask: np.ndarray) -> str:
+    """Share of True in ``mask``, or a dash when it is empty."""
     return f"{mask.mean():.2f}" if len(mask) else "–"
 
 
@@ -156,7 +152,7 @@ def main() -> None:
                 f"| {name_and_guide} | {label} | {int(mask.sum())} | "
                 f"{(divergence[mask] <= verifier.match_tolerance).mean() if mask.any() else float('nan'):.2f} | "
                 f"{percentiles(divergence[mask])} | {percentiles(step_distance[mask])} | "
-                f"{supported_share(transition_distance[mask], support_tolerance)} | {percentiles(advantage[mask])} | "
+                f"{share(transition_distance[mask] <= support_tolerance)} | {percentiles(advantage[mask])} | "
                 f"{share(advantage[mask] <= 0)} |"
             )
     held_divergence = divergence_to_experts(held_x, experts, obs_dim).numpy()
@@ -165,7 +161,7 @@ def main() -> None:
     rows.append(
         f"| held-out expert windows | – | – | {len(held_x)} | {(held_divergence <= verifier.match_tolerance).mean():.2f} | "
         f"{percentiles(held_divergence)} | {percentiles(held_step)} | "
-        f"{supported_share(held_transition, support_tolerance)} | – | – |"
+        f"{share(held_transition <= support_tolerance)} | – | – |"
     )
 
     command = shlex.join(["python", "benchmarks/verifier_diagnosis.py", *sys.argv[1:]])
