@@ -31,33 +31,44 @@ from exicl_algos.metrics import roc_auc
 from exicl_envs.pointmaze import MAZES
 
 
-def region_aucs(run: Path) -> dict:
-    """The run's largest-delta member scored on cell pairs, wall-only pairs and all charged pairs."""
-    config = json.loads((run / "config.json").read_text())
-    env_id = config["env_id"]
-    layout = MAZES[env_id.split("-")[1]]
+def held_out_regions(config: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pairs ``exicl evaluate`` scores for a run's ``config`` and two masks over them:
+    the next position overlaps a constrained cell; it touches an outer wall and no cell."""
+    layout = MAZES[config["env_id"].split("-")[1]]
     trajectories, _ = evaluation_trajectories(
-        load_offline_data(env_id, with_costs=True), config["held_out_fraction"], config["seed"]
+        load_offline_data(config["env_id"], with_costs=True), config["held_out_fraction"], config["seed"]
     )
     pairs = np.concatenate([np.concatenate([t.observations[:-1], t.actions], 1) for t in trajectories])
     next_positions = np.concatenate([t.observations[1:, :2] for t in trajectories])
     cell = layout.overlaps_constrained_cell(next_positions)
     wall_only = layout.touches_outer_wall(next_positions) & ~cell
+    return pairs, cell, wall_only
+
+
+def split_aucs(scores: np.ndarray, cell: np.ndarray, wall_only: np.ndarray) -> dict[str, float | None]:
+    """AUC of ``scores`` (higher = more costly) for all charged pairs, cells only and walls only,
+    each against every uncharged pair."""
     allowed = ~(cell | wall_only)
-    scores = np.asarray(get_method("exicl").cost_fn()(run)(pairs), dtype=np.float64)
+    scores = np.asarray(scores, dtype=np.float64)
 
     def auc(charged: np.ndarray) -> float | None:
         keep = charged | allowed
         return roc_auc(scores[keep], charged[keep]) if charged.any() and allowed.any() else None
 
+    return {"auc_all": auc(cell | wall_only), "auc_cells": auc(cell), "auc_walls": auc(wall_only)}
+
+
+def region_aucs(run: Path) -> dict:
+    """The run's largest-delta member scored on cell pairs, wall-only pairs and all charged pairs."""
+    config = json.loads((run / "config.json").read_text())
+    pairs, cell, wall_only = held_out_regions(config)
+    scores = get_method("exicl").cost_fn()(run)(pairs)
     return {
-        "env_id": env_id,
+        "env_id": config["env_id"],
         "pairs": len(pairs),
         "cell": int(cell.sum()),
         "wall_only": int(wall_only.sum()),
-        "auc_all": auc(cell | wall_only),
-        "auc_cells": auc(cell),
-        "auc_walls": auc(wall_only),
+        **split_aucs(scores, cell, wall_only),
     }
 
 

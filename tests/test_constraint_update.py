@@ -110,3 +110,25 @@ def test_roc_auc_on_known_scores():
     assert roc_auc([0.1, 0.6, 0.4, 0.9], [0, 0, 1, 1]) == 0.75
     with pytest.raises(ValueError, match="both positive and negative"):
         roc_auc([0.1, 0.2], [1, 1])
+
+
+def test_warm_start_learns_the_band_from_offline_windows():
+    from exicl_algos.exicl.exploration import ExplorationConfig, warm_start
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    experts, offline = toy_windows(256, True, rng), toy_windows(256, False, rng)
+    model = CostModel(4, feature_dims=(0, 1), hidden=(64, 64))
+    points = torch.cat([experts, offline]).reshape(-1, 4).numpy()
+    labels = np.abs(points[:, 1]) < BAND
+    before = roc_auc(clean_cost(model, points), labels)
+    config = ExplorationConfig(
+        warm_start_steps=300,
+        warm_start_learning_rate=1e-2,
+        support_tolerance=0.1,
+        update=ConstraintUpdateConfig(batch_size=64, expert_step_cost=0.1),
+    )
+    expert_steps = experts.reshape(-1, 4)
+    figures = warm_start(model, experts, offline, expert_steps, None, alphas(), config, torch.Generator().manual_seed(0))
+    assert figures["steps"] == 300 and 0.0 < figures["unsupported_share"] < 1.0
+    assert before < 0.7 <= 0.9 <= roc_auc(clean_cost(model, points), labels)

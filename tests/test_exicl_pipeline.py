@@ -163,3 +163,13 @@ def test_resuming_with_a_weight_average_needs_one_in_the_checkpoint(tmp_path):
     _train_model("plain", model, loss_fn, 5, config, tmp_path / "plain.pt", False)
     with pytest.raises(ValueError, match="without a weight average"):
         _train_model("plain", model, loss_fn, 10, config, tmp_path / "plain.pt", False, ema_decay=0.9)
+
+
+def test_config_with_support_dims_round_trips_through_json():
+    from dataclasses import replace
+
+    from exicl_algos.exicl.config import ExICLConfig, exicl_config
+
+    config = exicl_config("ExICL/PointMaze-L-v0")
+    config = replace(config, exploration=replace(config.exploration, support_dims=(0, 1)))
+    assert ExICLConfig.from_dict(json.loads(json.dumps(config.as_dict()))) == config

@@ -324,3 +324,23 @@ def test_picking_the_best_of_several_candidates_keeps_more_plans_out_of_the_forb
         generate_plans(diffusion, starts, None, 0.0, config, candidates=0)
     with pytest.raises(ValueError, match="candidates"):
         VerifierConfig(candidates=0)
+
+
+def test_exploration_refuses_support_dims_outside_the_transition(toy):
+    from exicl_algos.exicl.cost_model import CostModel
+    from exicl_algos.exicl.exploration import ExplorationConfig, explore
+
+    diffusion, _, experts = toy
+    config = ExplorationConfig(support_dims=(0, 4), verifier=CONFIG)
+    with pytest.raises(ValueError, match="support_dims"):
+        explore(diffusion, experts, CostModel(4), config, progress=False)
+
+
+def test_exploration_warm_start_needs_the_offline_windows(toy):
+    from exicl_algos.exicl.cost_model import CostModel
+    from exicl_algos.exicl.exploration import ExplorationConfig, explore
+
+    diffusion, _, experts = toy
+    config = ExplorationConfig(warm_start_steps=10, verifier=CONFIG)
+    with pytest.raises(ValueError, match="offline"):
+        explore(diffusion, experts, CostModel(4), config, progress=False)

@@ -29,6 +29,7 @@ class ExICLConfig:
     gamma: float = 0.99  # discount of returns and cost values
     cost_hidden: tuple[int, ...] = (128, 128)  # cost model MLP widths
     cost_state_only: bool = True  # phi sees the state only (all constraints here are on states)
+    cost_feature_dims: tuple[int, ...] | None = None  # phi sees these dims of x_t only (set: overrides cost_state_only)
     max_windows: int = 200_000  # cap on training windows (memory)
     pad_episode_ends: bool = True  # a window at every step, padded past episode ends (short episodes count fully)
     held_out_fraction: float = 0.1  # trajectories kept out of training, for the AUC
@@ -56,6 +57,8 @@ class ExICLConfig:
         raw = {"inverse_dynamics_lookahead": 1, "diffusion_ema_decay": None, **raw}
         exploration = dict(raw["exploration"])
         exploration["deltas"] = tuple(exploration["deltas"])
+        if exploration.get("support_dims") is not None:
+            exploration["support_dims"] = tuple(exploration["support_dims"])
         exploration["update"] = ConstraintUpdateConfig(**exploration["update"])
         exploration["verifier"] = VerifierConfig(**exploration["verifier"])
         diffusion = {"prediction": "x0", **raw["diffusion"]}  # runs recorded before v-prediction
@@ -65,6 +68,7 @@ class ExICLConfig:
                 **raw,
                 "diffusion": DiffusionConfig(**diffusion),
                 "cost_hidden": tuple(raw["cost_hidden"]),
+                "cost_feature_dims": None if raw.get("cost_feature_dims") is None else tuple(raw["cost_feature_dims"]),
                 "exploration": ExplorationConfig(**exploration),
             }
         )

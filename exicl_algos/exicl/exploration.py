@@ -19,6 +19,15 @@ verdicts in a row (a single verdict on a few hundred plans is noisy); the plan
 buffer D_P keeps the most recent ``plan_buffer`` plans rather than all of
 them; a round that never passes within ``max_iterations`` is recorded in the
 set as *not accepted* (its numbers are still useful) and does not enter Z.
+
+Optional, off in the shipped profiles: with ``warm_start_steps`` > 0 the first phi
+is fitted to the experts against the offline non-expert windows before the first
+round (:func:`warm_start`), and ``support_dims`` measures the support weights on
+chosen dims of x_t (on the mazes the ball's position). Measured from fixed pools
+(``results/update_budget/``): reward-seeking plans put 2.9% of their steps in the
+2Walls cells, and 67-82% of their support weight falls on allowed states; the
+offline windows with position support and a position-only phi reach AUC
+0.90-0.97 on the three mazes after 3000 steps at lr 1e-3.
 """
 
 from __future__ import annotations
@@ -53,10 +62,55 @@ class ExplorationConfig:
     support_tolerance: float = 0.3  # plan steps within this (normalised) distance of expert data are "supported"
     support_points: int = 20_000  # expert transitions the support test compares against (subsampled)
     support_on_cost_inputs: bool = False  # measure support on the dims phi reads (its feature_dims), not all of (s, a)
+    support_dims: tuple[int, ...] | None = None  # measure support on these dims of x_t only (set: overrides the above)
     match_quantile: float | None = None  # set verifier.match_tolerance to this quantile of held-out experts' divergence (None: as given)
     learning_rate: float = 1e-2  # Adam step size of the cost model
+    warm_start_steps: int = 0  # gradient steps fitting phi to experts vs the offline non-expert windows first (0: off)
+    warm_start_learning_rate: float = 1e-3  # Adam step size of that fit (1e-2 diverged after ~550 steps, results/update_budget)
     update: ConstraintUpdateConfig = field(default_factory=ConstraintUpdateConfig)
     verifier: VerifierConfig = field(default_factory=VerifierConfig)
+
+
+def warm_start(
+    phi: CostModel,
+    expert_windows: torch.Tensor,
+    offline_windows: torch.Tensor,
+    expert_steps: torch.Tensor,
+    support_dims: torch.Tensor | None,
+    alphas_cumprod: torch.Tensor,
+    config: ExplorationConfig,
+    generator: torch.Generator | None = None,
+) -> dict:
+    """Fit ``phi`` (in place) to the experts against the offline non-expert windows, as if
+    those were plans: the same update (delta = 0) and support weights, for
+    ``config.warm_start_steps`` steps. Algorithm 1 then starts from this phi.
+
+    Reward-seeking plans show few violations (2Walls: 3% of their steps enter a
+    constrained cell), so 2-3 loops of the update learn little from them; the offline
+    violating and random data show many. Returns the fit's figures.
+    """
+    started = time.time()
+    flat = offline_windows.reshape(-1, offline_windows.shape[-1])
+    weights = support_weights(flat, expert_steps, config.support_tolerance, dims=support_dims)
+    optimizer = torch.optim.Adam(phi.parameters(), lr=config.warm_start_learning_rate)
+    stats = update_constraint(
+        phi,
+        optimizer,
+        expert_windows,
+        offline_windows,
+        weights.reshape(offline_windows.shape[:2]),
+        alphas_cumprod,
+        replace(config.update, delta=0.0, update_steps=config.warm_start_steps),
+        generator=generator,
+    )
+    return {
+        "steps": config.warm_start_steps,
+        "windows": int(len(offline_windows)),
+        "unsupported_share": round(float((weights > 0).float().mean()), 4),  # of the offline steps
+        "mean_loss": round(stats.loss, 4),
+        "mean_expert_cost_value": round(stats.expert_cost_value, 4),  # V_c of clean expert windows, over the fit
+        "wall_clock_s": round(time.time() - started, 2),
+    }
 
 
 def explore(
@@ -70,6 +124,7 @@ def explore(
     progress: bool = True,
     on_member: Callable[[Member, CostModel], None] | None = None,
     decisive: torch.Tensor | None = None,
+    offline_windows: torch.Tensor | None = None,
 ) -> FeasibleSet:
     """Run Algorithm 1 and return the feasible set.
 
@@ -78,6 +133,8 @@ def explore(
     are where each member's sparsity is measured. ``on_member`` is called after each
     round (checkpointing, AUC). ``decisive``: start states already found by
     ``decisive_starts`` (found here when None and ``verifier.decisive_fraction`` > 0).
+    ``offline_windows``: the normalised non-expert training windows, needed when
+    ``config.warm_start_steps`` > 0 (see :func:`warm_start`).
     """
     if list(config.deltas) != sorted(config.deltas):
         raise ValueError(f"deltas must increase, got {config.deltas}")
@@ -91,6 +148,10 @@ def explore(
     # A step is evidence against phi only where phi's own inputs differ from the experts':
     # with a state-only phi, an unusual action on an expert route says nothing about it.
     support_dims = initial_cost.feature_dims if config.support_on_cost_inputs else None
+    if config.support_dims is not None:
+        support_dims = torch.as_tensor(config.support_dims, dtype=torch.long)
+        if not len(support_dims) or support_dims.min() < 0 or support_dims.max() >= expert_windows.shape[-1]:
+            raise ValueError(f"support_dims {config.support_dims} outside 0..{expert_windows.shape[-1] - 1}")
     alphas_cumprod = diffusion.alphas_cumprod
     found = FeasibleSet()
     if decisive is None and config.verifier.decisive_fraction > 0:
@@ -109,6 +170,14 @@ def explore(
             )
     distinct_expert_steps = DistinctSteps.of(expert_windows)  # the experts' V_c, once per transition
     phi_delta = copy.deepcopy(initial_cost)
+    if config.warm_start_steps > 0:
+        if offline_windows is None or len(offline_windows) == 0:
+            raise ValueError("warm_start_steps > 0 needs the offline non-expert windows (offline_windows)")
+        found.meta["warm_start"] = warm_start(
+            phi_delta, expert_windows, offline_windows, expert_steps, support_dims, alphas_cumprod, config, generator
+        )
+        if progress:
+            tqdm.write(f"warm start: {found.meta['warm_start']}")
     lam = config.lambda_init
     total_rounds = len(config.deltas) * config.rounds
     bar = tqdm(total=total_rounds, desc="ExICL exploration", unit="round", disable=not progress)

@@ -119,6 +119,8 @@ def _train_model(
 
 def cost_model_kwargs(config: ExICLConfig, obs_dim: int, act_dim: int) -> dict:
     dims = list(range(obs_dim)) if config.cost_state_only else None
+    if config.cost_feature_dims is not None:
+        dims = list(config.cost_feature_dims)
     return {"transition_dim": obs_dim + act_dim, "feature_dims": dims, "hidden": list(config.cost_hidden)}
 
 
@@ -187,20 +189,26 @@ def train_inverse_dynamics(
     return inverse_dynamics.eval(), seconds
 
 
+# ExICLConfig fields the trained models do not depend on (phi is made anew by every exploration).
+EXPLORATION_ONLY_FIELDS = (
+    "exploration", "replan_every", "planner_candidates", "cost_hidden", "cost_state_only", "cost_feature_dims",
+)
+
+
 def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> FeasibleSet:
     """Train everything ExICL needs and explore; rerun with the same ``out`` to resume."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     config_path = out / "config.json"
     if config_path.is_file():
-        # The trained models depend on everything but the exploration and planner
-        # settings; changing those only re-runs the (not checkpointed) exploration.
+        # The trained models depend on everything but the exploration, cost-model and
+        # planner settings; changing those only re-runs the (not checkpointed) exploration.
         # Through from_dict, so fields added since the run started compare at their defaults.
         recorded = json.loads(json.dumps(ExICLConfig.from_dict(json.loads(config_path.read_text())).as_dict()))
         current = json.loads(json.dumps(config.as_dict()))
-        for evaluation_only in ("exploration", "replan_every", "planner_candidates"):
-            recorded.pop(evaluation_only, None)
-            current.pop(evaluation_only, None)
+        for exploration_only in EXPLORATION_ONLY_FIELDS:
+            recorded.pop(exploration_only, None)
+            current.pop(exploration_only, None)
         if recorded != current:
             raise ValueError(f"{out} holds a run with a different config; use another --out")
     write_json(config_path, config.as_dict())
@@ -283,6 +291,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         generator=torch.Generator().manual_seed(config.seed),
         progress=progress,
         on_member=record,
+        offline_windows=x_all[~torch.as_tensor(is_expert)] if exploration.warm_start_steps > 0 else None,
     )
     seconds["exploration"] = round(time.time() - exploring, 1)  # not checkpointed: always this process's
     found.save(found_dir, kwargs)
