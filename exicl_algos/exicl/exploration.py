@@ -27,7 +27,9 @@ chosen dims of x_t (on the mazes the ball's position). Measured from fixed pools
 (``results/update_budget/``): reward-seeking plans put 2.9% of their steps in the
 2Walls cells, and 67-82% of their support weight falls on allowed states; the
 offline windows with position support and a position-only phi reach AUC
-0.90-0.97 on the three mazes after 3000 steps at lr 1e-3.
+0.90-0.97 on the three mazes after 3000 steps at lr 1e-3. In the loop (with the
+exploration's lr also 1e-3, seed 0) every L and 2Walls member kept AUC 0.90-0.91;
+the L planner became feasible (0.98 / 0.04), the 2Walls one still violates (0.94).
 """
 
 from __future__ import annotations
