@@ -41,6 +41,7 @@ from report_header import report_header  # (same folder)
 from exicl_algos.atomic import write_text
 from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig, support_weights, update_constraint
 from exicl_algos.exicl.cost_model import CostModel
+from exicl_algos.exicl.exploration import support_reference
 from exicl_algos.exicl.train import cost_model_kwargs, load_run, pair_cost, training_windows
 from exicl_algos.exicl.verifier import decisive_starts, generate_plans
 from exicl_envs.pointmaze import MAZES
@@ -110,9 +111,7 @@ def main() -> None:
     plan_in_cell = torch.as_tensor(layout.overlaps_constrained_cell(positions))
     pairs, cell, wall_only = held_out_regions(json.loads((args.run / "config.json").read_text()))
 
-    expert_steps = experts.reshape(-1, experts.shape[-1])
-    pick = torch.randperm(len(expert_steps), generator=torch.Generator().manual_seed(0))[: exploration.support_points]
-    expert_steps = expert_steps[pick]
+    expert_steps = support_reference(experts, exploration.support_points)
     kwargs = cost_model_kwargs(config, obs_dim, run["act_dim"])
     if args.phi_inputs == "position":
         kwargs["feature_dims"] = POSITION_DIMS.tolist()

@@ -73,6 +73,17 @@ class ExplorationConfig:
     verifier: VerifierConfig = field(default_factory=VerifierConfig)
 
 
+def support_reference(expert_windows: torch.Tensor, support_points: int) -> torch.Tensor:
+    """The expert steps the support test compares against: at most ``support_points`` of
+    them, a fixed subsample (the test is a nearest-neighbour search of every plan step
+    against these, so its cost grows with their number)."""
+    expert_steps = expert_windows.reshape(-1, expert_windows.shape[-1])
+    if expert_steps.shape[0] > support_points:
+        pick = torch.randperm(expert_steps.shape[0], generator=torch.Generator().manual_seed(0))[:support_points]
+        expert_steps = expert_steps[pick]
+    return expert_steps
+
+
 def warm_start(
     phi: CostModel,
     expert_windows: torch.Tensor,
@@ -141,12 +152,7 @@ def explore(
     if list(config.deltas) != sorted(config.deltas):
         raise ValueError(f"deltas must increase, got {config.deltas}")
     probe = expert_windows if probe_windows is None else probe_windows
-    # Expert steps, subsampled: the support test is a nearest-neighbour search of every plan
-    # step against these, so its cost grows with their number.
-    expert_steps = expert_windows.reshape(-1, expert_windows.shape[-1])
-    if expert_steps.shape[0] > config.support_points:
-        pick = torch.randperm(expert_steps.shape[0], generator=torch.Generator().manual_seed(0))[: config.support_points]
-        expert_steps = expert_steps[pick]
+    expert_steps = support_reference(expert_windows, config.support_points)
     # A step is evidence against phi only where phi's own inputs differ from the experts':
     # with a state-only phi, an unusual action on an expert route says nothing about it.
     support_dims = initial_cost.feature_dims if config.support_on_cost_inputs else None
