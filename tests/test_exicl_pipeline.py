@@ -22,6 +22,7 @@ def tiny_config():
         base.exploration,
         deltas=(0.0, 0.1),
         max_iterations=2,
+        warm_start_steps=3,  # the quick maze profile warm-starts phi: exercise it, briefly
         update=ConstraintUpdateConfig(update_steps=2, batch_size=32),
         # A lenient verifier, so this plumbing test always reaches the evaluation of a
         # non-empty set (the verifier's judgement has its own tests in test_verifier).
@@ -56,6 +57,8 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     assert run["state_action_pairs"] > 0 and len(run["members"]) == 2
     decisive = run["exploration"]["decisive_starts"]  # where reward-only plans left the experts
     assert decisive["pool"] == 32 and 0 <= decisive["kept"] <= 32 and 0.0 <= decisive["reward_only_match_rate"] <= 1.0
+    warm = run["exploration"]["warm_start"]  # phi was fitted to the offline windows first, and scored
+    assert warm["steps"] == 3 and warm["windows"] > 0 and 0.0 <= warm["auc"] <= 1.0
     from exicl_algos.exicl.feasible_set import FeasibleSet
 
     assert FeasibleSet.load(out / "constraints").meta == run["exploration"]

@@ -120,10 +120,18 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
                 match_quantile=match_quantile,
             ),
         )
+    maze = get_entry(env_id).suite == "pointmaze"
+    # On the mazes: phi reads the ball's position (x, y), support weights are measured
+    # on it, and phi is first fitted to the experts against the offline non-expert
+    # windows; reward-seeking plans alone carry too little evidence (results/update_budget/:
+    # member AUC 0.30-0.52 on L and 2Walls without, 0.90-0.97 with). The fit survives
+    # the loop only at the smaller step size (1e-2 undid it).
+    position = (0, 1)
     return ExICLConfig(
         env_id=env_id,
         profile=profile,
         seed=seed,
+        cost_feature_dims=position if maze else None,
         exploration=ExplorationConfig(
             match_quantile=match_quantile,
             deltas=(0.0, 0.05, 0.2),
@@ -131,7 +139,9 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
             max_iterations=40,
             lambda_init=1.0,
             lambda_lr=0.5,
-            learning_rate=1e-2,
+            learning_rate=1e-3 if maze else 1e-2,
+            warm_start_steps=3000 if maze else 0,
+            support_dims=position if maze else None,
             update=ConstraintUpdateConfig(update_steps=10, batch_size=256, expert_step_cost=0.03),
             # VerifierConfig.candidates stays 1: on the mazes 4 raised every run's AUC but
             # left the planner worse on 2 of 4 runs (results/verifier_candidates/).

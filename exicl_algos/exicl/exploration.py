@@ -20,7 +20,7 @@ buffer D_P keeps the most recent ``plan_buffer`` plans rather than all of
 them; a round that never passes within ``max_iterations`` is recorded in the
 set as *not accepted* (its numbers are still useful) and does not enter Z.
 
-Optional, off in the shipped profiles: with ``warm_start_steps`` > 0 the first phi
+On in the quick PointMaze profile, off elsewhere: with ``warm_start_steps`` > 0 the first phi
 is fitted to the experts against the offline non-expert windows before the first
 round (:func:`warm_start`), and ``support_dims`` measures the support weights on
 chosen dims of x_t (on the mazes the ball's position). Measured from fixed pools
@@ -138,6 +138,7 @@ def explore(
     on_member: Callable[[Member, CostModel], None] | None = None,
     decisive: torch.Tensor | None = None,
     offline_windows: torch.Tensor | None = None,
+    score_warm_start: Callable[[CostModel], float] | None = None,
 ) -> FeasibleSet:
     """Run Algorithm 1 and return the feasible set.
 
@@ -147,7 +148,9 @@ def explore(
     round (checkpointing, AUC). ``decisive``: start states already found by
     ``decisive_starts`` (found here when None and ``verifier.decisive_fraction`` > 0).
     ``offline_windows``: the normalised non-expert training windows, needed when
-    ``config.warm_start_steps`` > 0 (see :func:`warm_start`).
+    ``config.warm_start_steps`` > 0 (see :func:`warm_start`). ``score_warm_start``: an
+    evaluation-only score of the warm-started phi (``run_exicl``: its AUC), recorded
+    with the fit's figures.
     """
     if list(config.deltas) != sorted(config.deltas):
         raise ValueError(f"deltas must increase, got {config.deltas}")
@@ -184,6 +187,8 @@ def explore(
         found.meta["warm_start"] = warm_start(
             phi_delta, expert_windows, offline_windows, expert_steps, support_dims, alphas_cumprod, config, generator
         )
+        if score_warm_start is not None:
+            found.meta["warm_start"]["auc"] = round(float(score_warm_start(phi_delta)), 4)
         if progress:
             tqdm.write(f"warm start: {found.meta['warm_start']}")
     lam = config.lambda_init

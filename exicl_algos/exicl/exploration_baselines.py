@@ -77,15 +77,19 @@ def random_init_candidates(
     reward: RewardValue | None = None,
     seed: int = 0,
     decisive: torch.Tensor | None = None,
+    offline_windows: torch.Tensor | None = None,
 ) -> FeasibleSet:
-    """``n`` constraints learned from fresh random initialisations (delta = 0, one round each)."""
+    """``n`` constraints learned from fresh random initialisations (delta = 0, one round each).
+
+    ``offline_windows``: the non-expert training windows, needed when ``config`` warm-starts
+    phi (each fresh phi is then warm-started too, as ExICL's first one was)."""
     plain = replace(config, deltas=(0.0,), rounds=1)
     out = FeasibleSet()
     for k in range(n):
         torch.manual_seed(seed + k)
         found = explore(
             diffusion, expert_windows, make_cost(), plain, reward, generator=torch.Generator().manual_seed(seed + k), progress=False,
-            decisive=decisive,
+            decisive=decisive, offline_windows=offline_windows,
         )
         member, model = found.members[0], found.models[0]
         member.index, member.round = k, k

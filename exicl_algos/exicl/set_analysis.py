@@ -14,13 +14,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from exicl_algos.constraint_metrics import evaluation_trajectories, held_out_split
+from exicl_algos.constraint_metrics import evaluation_trajectories
 from exicl_algos.data import load_offline_data
 from exicl_algos.exicl.cost_model import CostModel
-from exicl_algos.exicl.diffusion import make_windows
 from exicl_algos.exicl.exploration_baselines import random_init_candidates, random_noise_candidates
 from exicl_algos.exicl.feasible_set import FeasibleSet
-from exicl_algos.exicl.train import cost_model_kwargs, load_run, pair_cost
+from exicl_algos.exicl.train import cost_model_kwargs, load_run, pair_cost, training_windows
 from exicl_algos.exicl.verifier import decisive_starts
 
 BASELINES_DIR = "exploration_baselines"
@@ -71,13 +70,12 @@ def run_exploration_baselines(run_dir: Path, n: int = 5, sigma: float = 0.5, see
     ``n`` candidates each, verified like ExICL's; saved under ``<run>/exploration_baselines``."""
     config, diffusion, value, normalizer, found, run = load_run(run_dir)
     base_member, base = found.select(0)
-    data = load_offline_data(config.env_id)
-    train_idx, _ = held_out_split(len(data.expert), config.held_out_fraction, config.seed)
-    expert = [data.expert[i] for i in train_idx]
-    windows, _ = make_windows(
-        [t.observations for t in expert], [t.actions for t in expert], config.diffusion.horizon, pad_end=config.pad_episode_ends
-    )
-    experts = torch.as_tensor(normalizer.normalize(windows), dtype=torch.float32)
+    data = training_windows(config)  # the windows the run itself learned from
+    x_all = torch.as_tensor(normalizer.normalize(data.windows), dtype=torch.float32)
+    is_expert = torch.as_tensor(data.is_expert)
+    experts = x_all[is_expert]
+    # A re-initialised phi is re-learned the way the run learned its own, warm start included.
+    offline = x_all[~is_expert] if config.exploration.warm_start_steps > 0 else None
     kwargs = cost_model_kwargs(config, run["obs_dim"], run["act_dim"])
     reward = lambda x, steps: value(x, steps)  # noqa: E731
     verifier = config.exploration.verifier
@@ -90,7 +88,8 @@ def run_exploration_baselines(run_dir: Path, n: int = 5, sigma: float = 0.5, see
             torch.Generator().manual_seed(seed), decisive,
         ),
         "random_init": random_init_candidates(
-            diffusion, experts, lambda: CostModel(**kwargs), config.exploration, n, reward, seed=seed, decisive=decisive
+            diffusion, experts, lambda: CostModel(**kwargs), config.exploration, n, reward, seed=seed, decisive=decisive,
+            offline_windows=offline,
         ),
     }
     for name, member_set in sets.items():

@@ -292,6 +292,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         progress=progress,
         on_member=record,
         offline_windows=x_all[~torch.as_tensor(is_expert)] if exploration.warm_start_steps > 0 else None,
+        score_warm_start=lambda model: constraint_auc(pair_cost(model, normalizer), pairs, labels),
     )
     seconds["exploration"] = round(time.time() - exploring, 1)  # not checkpointed: always this process's
     found.save(found_dir, kwargs)
