@@ -54,6 +54,7 @@ def main() -> None:
     parser.add_argument("--verifier", nargs="*", default=[], help="VerifierConfig overrides NAME=JSON")
     parser.add_argument("--exploration", nargs="*", default=[], help="ExplorationConfig overrides NAME=JSON")
     parser.add_argument("--cost-dims", type=int, nargs="+", default=None, help="phi reads these dims of x_t only")
+    parser.add_argument("--cost-fourier-octaves", type=int, default=None, help="phi also sees sin/cos of its inputs")
     parser.add_argument("--last-weights", action="store_true", help="use the diffusion model's last weights, not their average")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args()
@@ -70,6 +71,8 @@ def main() -> None:
     )
     if args.cost_dims is not None:
         config = replace(config, cost_feature_dims=tuple(args.cost_dims))
+    if args.cost_fourier_octaves is not None:
+        config = replace(config, cost_fourier_octaves=args.cost_fourier_octaves)
     args.out.mkdir(parents=True)
     for name in TRAINED_FILES:
         shutil.copy(args.run / name, args.out / name)

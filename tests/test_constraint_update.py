@@ -132,3 +132,36 @@ def test_warm_start_learns_the_band_from_offline_windows():
     figures = warm_start(model, experts, offline, expert_steps, None, alphas(), config, torch.Generator().manual_seed(0))
     assert figures["steps"] == 300 and 0.0 < figures["unsupported_share"] < 1.0
     assert before < 0.7 <= 0.9 <= roc_auc(clean_cost(model, points), labels)
+
+
+def test_fourier_features_widen_the_input_and_keep_old_checkpoints_loadable():
+    plain = CostModel(4, feature_dims=(0, 1), hidden=(8,))
+    fourier = CostModel(4, feature_dims=(0, 1), hidden=(8,), fourier_octaves=3)
+    assert fourier.net[0].in_features == plain.net[0].in_features + 2 * 2 * 3
+    assert fourier.logits(torch.randn(2, 5, 4), torch.zeros(2, dtype=torch.long)).shape == (2, 5)
+    # The frequencies come from the kwargs: a checkpoint saved without the option loads.
+    assert "frequencies" not in plain.state_dict()
+    CostModel(4, feature_dims=(0, 1), hidden=(8,), fourier_octaves=0).load_state_dict(plain.state_dict())
+    with pytest.raises(ValueError, match="fourier_octaves"):
+        CostModel(4, fourier_octaves=-1)
+
+
+def test_fourier_features_fit_narrow_stripes_a_plain_mlp_blurs():
+    # Forbidden: |y| < 0.15 or |y - 0.6| < 0.15 (two narrow stripes, experts in the gaps
+    # and outside); the same budget of updates with and without Fourier features.
+    rng = np.random.default_rng(0)
+    ys = rng.uniform(-1.2, 1.2, 4000)
+    forbidden = (np.abs(ys) < 0.15) | (np.abs(ys - 0.6) < 0.15)
+    points = np.stack([rng.uniform(-1, 1, 4000), ys, np.zeros(4000), np.zeros(4000)], 1)
+    experts = torch.tensor(points[~forbidden][:, None, :].repeat(H, 1), dtype=torch.float32)
+    plans = torch.tensor(points[forbidden][:, None, :].repeat(H, 1), dtype=torch.float32)
+    weights = torch.ones(plans.shape[:2])
+    config = ConstraintUpdateConfig(update_steps=150, batch_size=64, expert_step_cost=0.1)
+    aucs = {}
+    for octaves in (0, 3):
+        torch.manual_seed(0)
+        model = CostModel(4, feature_dims=(0, 1), hidden=(64, 64), fourier_octaves=octaves)
+        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+        update_constraint(model, opt, experts, plans, weights, alphas(), config, [], torch.Generator().manual_seed(0))
+        aucs[octaves] = roc_auc(clean_cost(model, points), forbidden)
+    assert aucs[3] >= 0.95 and aucs[3] > aucs[0] + 0.05, aucs

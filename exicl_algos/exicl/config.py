@@ -30,6 +30,7 @@ class ExICLConfig:
     cost_hidden: tuple[int, ...] = (128, 128)  # cost model MLP widths
     cost_state_only: bool = True  # phi sees the state only (all constraints here are on states)
     cost_feature_dims: tuple[int, ...] | None = None  # phi sees these dims of x_t only (set: overrides cost_state_only)
+    cost_fourier_octaves: int = 0  # phi also sees sin/cos of its inputs at 1, 2, 4, ... x pi (0: raw inputs only)
     max_windows: int = 200_000  # cap on training windows (memory)
     pad_episode_ends: bool = True  # a window at every step, padded past episode ends (short episodes count fully)
     held_out_fraction: float = 0.1  # trajectories kept out of training, for the AUC

@@ -16,6 +16,9 @@ Departures from the paper, and why (DESIGN.md section 4 "feasibility prototype")
   off-distribution.
 * The last layer starts at phi ~ 0.95 with normally initialised weights; phi
   initialised at 1 (saturated sigmoid) does not learn.
+* ``fourier_octaves`` adds sin/cos of the features at 1, 2, 4, ... times pi
+  (Fourier features, Tancik et al. 2020): an MLP on two raw coordinates learns
+  a smooth map and is slow to fit boundaries as sharp as a maze cell's.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ class CostModel(nn.Module):
     :param hidden: hidden layer widths.
     :param step_embed_dim: size of the diffusion-step embedding.
     :param init_feasibility: phi of the untrained model (bias of the last layer).
+    :param fourier_octaves: add sin/cos of the features at ``2^k * pi`` for k < this (0: none).
     """
 
     def __init__(
@@ -58,6 +62,7 @@ class CostModel(nn.Module):
         hidden: Sequence[int] = (128, 128),
         step_embed_dim: int = 32,
         init_feasibility: float = 0.95,
+        fourier_octaves: int = 0,
     ) -> None:
         super().__init__()
         if not 0.0 < init_feasibility < 1.0:
@@ -66,10 +71,14 @@ class CostModel(nn.Module):
         dims = list(range(transition_dim)) if feature_dims is None else [int(d) for d in feature_dims]
         if not dims or min(dims) < 0 or max(dims) >= transition_dim:
             raise ValueError(f"feature_dims {feature_dims} outside 0..{transition_dim - 1}")
+        if fourier_octaves < 0:
+            raise ValueError(f"fourier_octaves must be >= 0, got {fourier_octaves}")
         self.register_buffer("feature_dims", torch.tensor(dims, dtype=torch.long))
+        frequencies = math.pi * 2.0 ** torch.arange(fourier_octaves, dtype=torch.float32)
+        self.register_buffer("frequencies", frequencies, persistent=False)  # from the kwargs, not the checkpoint
         self.step_embedding = StepEmbedding(step_embed_dim)
         layers: list[nn.Module] = []
-        width = len(dims) + step_embed_dim
+        width = len(dims) * (1 + 2 * fourier_octaves) + step_embed_dim
         for h in hidden:
             layers += [nn.Linear(width, h), Mish()]
             width = h
@@ -82,6 +91,9 @@ class CostModel(nn.Module):
         if x.dim() != 3 or x.shape[-1] != self.transition_dim:
             raise ValueError(f"expected windows (batch, horizon, {self.transition_dim}), got {tuple(x.shape)}")
         features = x.index_select(-1, self.feature_dims)
+        if len(self.frequencies):
+            angles = (features[..., None] * self.frequencies.to(features.dtype)).flatten(-2)
+            features = torch.cat([features, angles.sin(), angles.cos()], dim=-1)
         emb = self.step_embedding(steps.reshape(-1))[:, None, :].expand(-1, x.shape[1], -1)
         return self.net(torch.cat([features, emb], dim=-1)).squeeze(-1)
 

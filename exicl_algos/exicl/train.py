@@ -121,7 +121,10 @@ def cost_model_kwargs(config: ExICLConfig, obs_dim: int, act_dim: int) -> dict:
     dims = list(range(obs_dim)) if config.cost_state_only else None
     if config.cost_feature_dims is not None:
         dims = list(config.cost_feature_dims)
-    return {"transition_dim": obs_dim + act_dim, "feature_dims": dims, "hidden": list(config.cost_hidden)}
+    kwargs = {"transition_dim": obs_dim + act_dim, "feature_dims": dims, "hidden": list(config.cost_hidden)}
+    if config.cost_fourier_octaves:  # only when set, so sets saved before the option load unchanged
+        kwargs["fourier_octaves"] = config.cost_fourier_octaves
+    return kwargs
 
 
 def pair_cost(model: CostModel, normalizer: Normalizer, infeasibility: bool = False):
@@ -192,6 +195,7 @@ def train_inverse_dynamics(
 # ExICLConfig fields the trained models do not depend on (phi is made anew by every exploration).
 EXPLORATION_ONLY_FIELDS = (
     "exploration", "replan_every", "planner_candidates", "cost_hidden", "cost_state_only", "cost_feature_dims",
+    "cost_fourier_octaves",
 )
 
 
