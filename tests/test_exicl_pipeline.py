@@ -40,6 +40,7 @@ def tiny_config():
         inverse_dynamics_lookahead=3,
         batch_size=16,
         checkpoint_every=10,
+        cost_fourier_octaves=2,  # as the 2Walls profile: the saved set must rebuild this phi
         exploration=exploration,
     )
 

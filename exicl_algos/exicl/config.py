@@ -75,6 +75,13 @@ class ExICLConfig:
         )
 
 
+# Quick profile: Fourier octaves of phi's inputs, per maze (results/cost_map/README.md).
+# On 2Walls a plain MLP on (x, y) leaves the bar ends, where the planner cuts corners,
+# feasible (planner 0.15 / 4.30 over 20 episodes; 2 octaves: 1.00 / 0.00). On L the
+# sharper map hugs the block and the planner clips it (0.60 / 0.80 against 0.98 / 0.04
+# plain); on UMaze both are feasible, so it stays plain.
+QUICK_FOURIER_OCTAVES = {"ExICL/PointMaze-2Walls-v0": 2}
+
 # Table 3 of the paper: (lambda init, lambda lr, guide scale, cost lr, cost update steps).
 PAPER_TABLE3 = {
     "ExICL/PointMaze-UMaze-v0": (10.0, 0.01, 0.1, 1e-4, 4),
@@ -133,6 +140,7 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
         profile=profile,
         seed=seed,
         cost_feature_dims=position if maze else None,
+        cost_fourier_octaves=QUICK_FOURIER_OCTAVES.get(env_id, 0),
         exploration=ExplorationConfig(
             match_quantile=match_quantile,
             deltas=(0.0, 0.05, 0.2),
