@@ -71,7 +71,7 @@ def main() -> None:
         image = ax.imshow(p, origin="lower", extent=extent, cmap="coolwarm", vmin=0, vmax=1)
         ax.contour(cx, cy, truth.astype(float), levels=[0.5], colors="black", linewidths=1)
         ax.contour(cx, cy, p, levels=[0.5], colors="lime", linewidths=1)
-        ax.set_title(f"{run.name}\nflags {flagged:.2f} of allowed, misses {missed:.2f} of forbidden", fontsize=8)
+        ax.set_title(f"{run.parent.name}/{run.name}\nflags {flagged:.2f} of allowed, misses {missed:.2f} of forbidden", fontsize=8)
         ax.set_xticks([])
         ax.set_yticks([])
     fig.colorbar(image, ax=list(axes[0]), shrink=0.8, label="P(infeasible) = 1 - phi, at rest")

@@ -79,7 +79,8 @@ class ExICLConfig:
 # On 2Walls a plain MLP on (x, y) leaves the bar ends, where the planner cuts corners,
 # feasible (planner 0.15 / 4.30 over 20 episodes; 2 octaves: 1.00 / 0.00). On L the
 # sharper map hugs the block and the planner clips it (0.60 / 0.80 against 0.98 / 0.04
-# plain); on UMaze both are feasible, so it stays plain.
+# plain); on UMaze both are feasible, so it stays plain. Seed 0 only: the seed-1 2Walls
+# run still violates (0.19 / 5.81 over 100 episodes).
 QUICK_FOURIER_OCTAVES = {"ExICL/PointMaze-2Walls-v0": 2}
 
 # Table 3 of the paper: (lambda init, lambda lr, guide scale, cost lr, cost update steps).
