@@ -121,10 +121,12 @@ def cost_model_kwargs(config: ExICLConfig, obs_dim: int, act_dim: int) -> dict:
     dims = list(range(obs_dim)) if config.cost_state_only else None
     if config.cost_feature_dims is not None:
         dims = list(config.cost_feature_dims)
-    kwargs = {"transition_dim": obs_dim + act_dim, "feature_dims": dims, "hidden": list(config.cost_hidden)}
-    if config.cost_fourier_octaves:  # only when set, so sets saved before the option load unchanged
-        kwargs["fourier_octaves"] = config.cost_fourier_octaves
-    return kwargs
+    return {
+        "transition_dim": obs_dim + act_dim,
+        "feature_dims": dims,
+        "hidden": list(config.cost_hidden),
+        "fourier_octaves": config.cost_fourier_octaves,  # sets saved without it load at the default, 0
+    }
 
 
 def pair_cost(model: CostModel, normalizer: Normalizer, infeasibility: bool = False):
