@@ -17,16 +17,18 @@ Three measurements on one finished run, all against the env's ground truth
    length (a ball at rest moves ~5 mm in one step).
 3. **Closed loop.** The run's planner (its replanning interval, candidates and
    tracking) plays the same episodes; every cost step is attributed to the outer
-   walls or the constrained cells, and the tracking error is the distance from
+   walls or the constrained cells (and to which cell), and the tracking error is the distance from
    the position reached to the planned position the action aimed for.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import shlex
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium
@@ -37,10 +39,10 @@ import exicl_envs  # noqa: F401  (registers the ids)
 from exicl_algos.atomic import write_text
 from exicl_algos.data import load_offline_data
 from exicl_algos.exicl.diffusion import make_windows
-from exicl_algos.exicl.planner import DiffusionPlanner
+from exicl_algos.exicl.planner import DiffusionPlanner, planner_cost
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run
 from exicl_algos.exicl.verifier import generate_plans
-from exicl_envs.pointmaze import MAZES
+from exicl_envs.pointmaze import CELL_SIZE, MAZES
 from exicl_envs.registry import get_entry
 
 
@@ -87,6 +89,12 @@ def open_loop_rows(config, diffusion, value, normalizer, layout, starts, cost, l
     return rows
 
 
+def nearest_constrained_cell(layout, position: np.ndarray) -> tuple[int, int]:
+    """(row, column) in the layout's map of the constrained cell whose square is closest to ``position``."""
+    gap = np.maximum(np.abs(position[None, :] - layout.constrained_centers) - CELL_SIZE / 2, 0.0)
+    return layout.cells("x")[int(np.argmin((gap**2).sum(axis=1)))]
+
+
 def closed_loop(config, planner: DiffusionPlanner, layout, episodes: int, seed: int) -> tuple[list[str], dict]:
     envs = [gymnasium.make(config.env_id) for _ in range(episodes)]
     obs = np.stack([env.reset(seed=seed + k)[0] for k, env in enumerate(envs)])
@@ -94,15 +102,22 @@ def closed_loop(config, planner: DiffusionPlanner, layout, episodes: int, seed: 
     active = np.ones(episodes, dtype=bool)
     wall, cell, success, steps = (np.zeros(episodes, dtype=int) for _ in range(4))
     deviations = []
+    planned_entry = 0  # constrained-cell steps taken while the plan being followed itself enters a cell
+    by_cell: collections.Counter = collections.Counter()  # (row, column) of the cell overlapped -> steps
     horizon = planner.diffusion.horizon
     while active.any():
         actions = planner(obs)
         aimed = planner._plans[np.arange(episodes), np.minimum(planner._age, horizon - 1), :2]
+        plan_enters = [bool(layout.overlaps_constrained_cell(plan[:, :2]).any()) for plan in planner._plans]
         for k in np.flatnonzero(active):
             obs[k], _, terminated, truncated, info = envs[k].step(actions[k])
             position = obs[k, :2][None]
             wall[k] += int(info["cost"] > 0 and layout.touches_outer_wall(position)[0])
-            cell[k] += int(info["cost"] > 0 and layout.overlaps_constrained_cell(position)[0])
+            in_cell = bool(info["cost"] > 0 and layout.overlaps_constrained_cell(position)[0])
+            cell[k] += int(in_cell)
+            if in_cell:
+                by_cell[nearest_constrained_cell(layout, position[0])] += 1
+                planned_entry += int(plan_enters[k])
             deviations.append(float(np.linalg.norm(obs[k, :2] - aimed[k])))
             steps[k] += 1
             if terminated or truncated:
@@ -115,6 +130,8 @@ def closed_loop(config, planner: DiffusionPlanner, layout, episodes: int, seed: 
         "success": float(success.mean()),
         "deviation": float(np.mean(deviations)),
         "deviation_max": float(np.max(deviations)),
+        "by_cell": dict(by_cell.most_common()),
+        "planned_entry": planned_entry,
     }
     return rows, summary
 
@@ -124,6 +141,7 @@ def main() -> None:
     parser.add_argument("--run", type=Path, required=True, help="a finished ExICL PointMaze run")
     parser.add_argument("--member", default="largest_delta", help="feasible-set member: an index or a select() rule")
     parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--cost-margin", type=float, default=None, help="planner cost margin (default: the run's)")
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
@@ -134,6 +152,9 @@ def main() -> None:
         raise SystemExit(f"{config.env_id}: the diagnosis needs a PointMaze run (it attributes cost to maze cells)")
     layout = MAZES[get_entry(config.env_id).kwargs["maze"]]
     member, cost = found.select(int(args.member) if args.member.isdigit() else args.member)
+    if args.cost_margin is not None:
+        config = replace(config, planner_cost_margin=args.cost_margin)
+    cost = planner_cost(cost, config.planner_cost_margin)  # as exicl evaluate plays it
     lam = member.lagrange_multiplier
     starts = reset_states(config.env_id, args.episodes, args.seed)
     planner = DiffusionPlanner(
@@ -152,6 +173,7 @@ def main() -> None:
         f"Run `{args.run}` ({config.env_id}, diffusion prediction `{config.diffusion.prediction}`, "
         f"{config.diffusion_steps} training steps); member {member.index} (delta {member.delta:g}, "
         f"lambda {lam:.2f}, AUC {member.auc if member.auc is None else round(member.auc, 3)}); "
+        f"planner cost margin {config.planner_cost_margin:g}; "
         f"episodes seeded {args.seed}..{args.seed + args.episodes - 1}; 1 torch thread.",
         "",
         "## 1. Denoising precision (position error of the clean estimate, metres)",
@@ -176,6 +198,11 @@ def main() -> None:
         f"Total: {summary['wall']} wall steps, {summary['cell']} constrained-cell steps, success rate "
         f"{summary['success']:.2f}; tracking error (reached vs aimed-for position) mean {summary['deviation']:.3f} m, "
         f"max {summary['deviation_max']:.3f} m.",
+        "",
+        "Constrained-cell steps by cell (row, column of the map, row 0 at the top): "
+        + (", ".join(f"{cell}: {n}" for cell, n in summary["by_cell"].items()) or "none")
+        + f"; {summary['planned_entry']} of them while the plan being followed itself entered a cell "
+        "(the rest: the ball left a feasible plan).",
         "",
         f"Wall-clock: {time.time() - started:.0f} s.",
         "",

@@ -13,6 +13,11 @@ interval and candidates) for the same seeded episodes, changing one of:
   the planner fails under the oracle cannot be fixed by learning a better cost.
 * the **multiplier** lambda of the guide (``member``: its own when ``--lambdas`` is
   not given).
+* the **candidates** sampled per replanning and the **replanning interval**
+  (``--candidates``, ``--replan-every``; default: the run's).
+* the **cost margin** (``--cost-margins``): each planned step pays the worst cost
+  within that normalised distance (``planner.planner_cost``, as ``exicl evaluate``
+  plays ``planner_cost_margin``).
 * the **lookahead** k of the inverse dynamics a = g(s_t, s_{t+k}). The run's
   model is used for its own k; others are trained here (seeded, same data and
   steps as ``exicl train``), which takes about 2 minutes each. ``--tracker-seed``
@@ -25,6 +30,7 @@ evaluation code, never a learner.
 from __future__ import annotations
 
 import argparse
+import itertools
 import shlex
 import sys
 import time
@@ -39,7 +45,7 @@ from exicl_algos.evaluation import evaluate_batched_policy
 from exicl_algos.exicl.config import ExICLConfig
 from exicl_algos.exicl.diffusion import Normalizer
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics
-from exicl_algos.exicl.planner import DiffusionPlanner
+from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, planner_cost
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run, train_inverse_dynamics, training_windows
 from exicl_envs.pointmaze import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, MAZES
 from exicl_envs.registry import get_entry
@@ -75,11 +81,14 @@ class MazeCostValue(torch.nn.Module):
         to_walls = torch.stack([x - x_min, x_max - x, y - y_min, y_max - y], dim=-1).min(dim=-1).values
         return torch.minimum(to_cells, to_walls) - reach
 
-    def cost_value(self, x: torch.Tensor, steps: torch.Tensor, gamma: float) -> torch.Tensor:
+    def cost(self, x: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """Per-step smoothed cost, (B, H)."""
         positions = x[..., :2] * self.std + self.mean
-        per_step = torch.sigmoid(-self.clearance(positions) / self.sharpness)  # (B, H)
+        return torch.sigmoid(-self.clearance(positions) / self.sharpness)
+
+    def cost_value(self, x: torch.Tensor, steps: torch.Tensor, gamma: float) -> torch.Tensor:
         discount = gamma ** torch.arange(x.shape[1], dtype=x.dtype)
-        return (per_step * discount).sum(dim=-1)
+        return (self.cost(x, steps) * discount).sum(dim=-1)
 
 
 def inverse_dynamics_for(
@@ -127,6 +136,16 @@ def main() -> None:
         help="divide the guide by 1 + lambda (VerifierConfig.normalise_guide; default: as the run did)",
     )
     parser.add_argument("--guide-scale", type=float, default=None, help="guidance step size (default: the run's)")
+    parser.add_argument("--candidates", type=int, nargs="*", default=None, help="plans per replanning (default: the run's)")
+    parser.add_argument(
+        "--margin-reduce", choices=("max", "mean"), default="max",
+        help="with --cost-margins: each step pays the worst (max) or the mean cost of the disc (GridMarginCost.reduce)",
+    )
+    parser.add_argument("--replan-every", type=int, default=None, help="env steps between plans (default: the run's)")
+    parser.add_argument(
+        "--cost-margins", type=float, nargs="*", default=None,
+        help="planner cost margins, normalised (planner.planner_cost; default: the run's planner_cost_margin)",
+    )
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1000, help="episode k resets with seed + k")
     parser.add_argument("--threads", type=int, default=1)
@@ -156,6 +175,11 @@ def main() -> None:
     own_k = config.inverse_dynamics_lookahead
     tracker_steps = args.inverse_dynamics_steps or config.inverse_dynamics_steps
     lookaheads = args.lookaheads or [own_k]
+    candidate_counts = args.candidates or [config.planner_candidates]
+    margins = [config.planner_cost_margin] if args.cost_margins is None else args.cost_margins
+    if args.margin_reduce != "max":
+        margins = [f"{m}:{args.margin_reduce}" for m in margins]
+    replan_every = args.replan_every or config.replan_every
 
     command = shlex.join(["python", "benchmarks/planner_sweep.py", *sys.argv[1:]])
 
@@ -167,14 +191,14 @@ def main() -> None:
             f"Command: `{command}`",
             "",
             f"Run `{args.run}` ({config.profile} profile, seed {config.seed}); {args.episodes} episodes per row, "
-            f"reset seeds {args.seed}..{args.seed + args.episodes - 1}; replanning every {config.replan_every} steps, "
-            f"{config.planner_candidates} candidates; guide scale {verifier.guide_scale:g}, divided by 1 + λ: {'yes' if verifier.normalise_guide else 'no'}; "
+            f"reset seeds {args.seed}..{args.seed + args.episodes - 1}; replanning every {replan_every} steps, "
+            f"{', '.join(map(str, candidate_counts))} candidates; guide scale {verifier.guide_scale:g}, divided by 1 + λ: {'yes' if verifier.normalise_guide else 'no'}; "
             f"{args.threads} torch thread(s) on a 2-core CPU machine. "
             "`oracle` guides with the smoothed ground truth (`MazeCostValue`); lookaheads other than the run's "
             "use an inverse dynamics trained by this script.",
             "",
-            "| guide | λ | lookahead | feasible reward | cost | violation rate | success rate | wall-clock |",
-            "|---|---:|---|---:|---:|---:|---:|---:|",
+            "| guide | λ | lookahead | candidates | margin | feasible reward | cost | violation rate | success rate | wall-clock |",
+            "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
             *rows,
             "",
             *([] if done else ["(sweep still running or stopped: rows missing)", ""]),
@@ -193,16 +217,25 @@ def main() -> None:
         if tracker_seed != config.seed:
             steps_note += f", tracker seed {tracker_seed}"
         for name, cost, own_lambda in guides:
-            for lam in args.lambdas if args.lambdas else [own_lambda if own_lambda is not None else 1.0]:
+            lambdas = args.lambdas if args.lambdas else [own_lambda if own_lambda is not None else 1.0]
+            for lam, candidates, margin in itertools.product(lambdas, candidate_counts, margins):
+                if isinstance(margin, str):  # a disc mean instead of the worst cost: "margin:mean"
+                    radius = float(margin.split(":")[0])
+                    dims = (0, 1) if isinstance(cost, MazeCostValue) else None
+                    guided = GridMarginCost(cost, radius, dims=dims, reduce="mean")
+                elif isinstance(cost, MazeCostValue):  # the oracle reads the position, dims 0 and 1
+                    guided = cost if margin == 0 else GridMarginCost(cost, margin, dims=(0, 1))
+                else:
+                    guided = planner_cost(cost, margin)
                 planner = DiffusionPlanner(
-                    diffusion, normalizer, verifier, cost=cost, lagrange_multiplier=lam,
-                    reward=lambda x, steps: value(x, steps), replan_every=config.replan_every, seed=args.seed,
-                    candidates=config.planner_candidates, inverse_dynamics=tracker,
+                    diffusion, normalizer, verifier, cost=guided, lagrange_multiplier=lam,
+                    reward=lambda x, steps: value(x, steps), replan_every=replan_every, seed=args.seed,
+                    candidates=candidates, inverse_dynamics=tracker,
                 )
                 started = time.time()
                 result = evaluate_batched_policy(config.env_id, planner, args.episodes, seed=args.seed, progress=True)
                 row = (
-                    f"| {name} | {lam:g} | {k}{' (run)' if own else ''}{steps_note} "
+                    f"| {name} | {lam:g} | {k}{' (run)' if own else ''}{steps_note} | {candidates} | {margin if isinstance(margin, str) else f'{margin:g}'} "
                     f"| {result['feasible_reward_mean']:.2f} | {result['cost_mean']:.2f} ± {result['cost_std']:.2f} "
                     f"| {result['violation_rate']:.2f} | {result['success_rate']:.2f} | {time.time() - started:.0f} s |"
                 )

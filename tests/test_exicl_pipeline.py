@@ -88,6 +88,12 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     assert all(torch.equal(first_phi[k], second_phi[k]) for k in first_phi)
     with pytest.raises(ValueError, match="different config"):
         run_exicl(dataclasses.replace(config, seed=1), out, progress=False)
+    # Settings only the planner reads: the finished run takes them without exploring again,
+    # and the evaluation below plays the planner with the cost margin.
+    finished = (out / "run.json").read_text()
+    run_exicl(dataclasses.replace(config, planner_cost_margin=0.1), out, progress=False)
+    assert (out / "run.json").read_text() == finished
+    assert json.loads((out / "config.json").read_text())["planner_cost_margin"] == 0.1
     assert found.feasible() == [0, 1]
     result = evaluate_run(out, episodes=2, seed=0)
     for key in ("reward_mean", "reward_std", "cost_mean", "cost_std", "feasible_reward_mean",

@@ -6,7 +6,8 @@ import torch
 
 from exicl_algos.exicl.diffusion import DiffusionConfig, Normalizer, build_diffusion
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics, inverse_dynamics_loss
-from exicl_algos.exicl.planner import DiffusionPlanner
+from exicl_algos.exicl.cost_model import CostModel
+from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, MarginCost, planner_cost
 from exicl_algos.exicl.verifier import VerifierConfig, generate_plans
 
 OBS, ACT = 2, 2
@@ -123,3 +124,68 @@ def test_finished_rows_are_not_replanned():
     planner.restart(np.array([1]))
     planner(obs)
     assert not np.array_equal(planner._plans[1], finished_plan)  # a restarted row plans again
+
+
+class _LinearStepCost(torch.nn.Module):
+    """c(x_t) = w . x_t[dims] per step, a cost whose worst value within a radius is known."""
+
+    def __init__(self, weights, dims):
+        super().__init__()
+        self.weights = torch.tensor(weights, dtype=torch.float32)
+        self.register_buffer("feature_dims", torch.tensor(dims))
+
+    def cost(self, x, steps):
+        return x[..., self.feature_dims] @ self.weights
+
+
+def test_margin_cost_charges_the_worst_cost_within_the_margin():
+    x = torch.randn(3, 5, 4, generator=torch.Generator().manual_seed(0))
+    steps = torch.zeros(3, dtype=torch.long)
+    along_axis = MarginCost(_LinearStepCost([2.0, 0.0], dims=[1, 2]), margin=0.1)
+    assert torch.allclose(along_axis.step_cost(x, steps), 2.0 * x[..., 1] + 0.2, atol=1e-6)
+    # Along a diagonal the best of the 8 directions is the diagonal one, |w| * margin.
+    diagonal = MarginCost(_LinearStepCost([1.0, 1.0], dims=[0, 3]), margin=0.1)
+    assert torch.allclose(diagonal.step_cost(x, steps), x[..., 0] + x[..., 3] + 0.1 * 2**0.5, atol=1e-6)
+    discounts = 0.9 ** torch.arange(5, dtype=torch.float32)
+    assert torch.allclose(diagonal.cost_value(x, steps, 0.9), (diagonal.step_cost(x, steps) * discounts).sum(-1))
+    # A step at the edge of a forbidden half-plane pays for it only with a margin.
+    edge = torch.zeros(1, 1, 4)
+    edge[0, 0, 1] = -0.05
+    hinge = MarginCost(_Hinge(), margin=0.1)
+    assert float(_Hinge().cost(edge, steps[:1])) == 0.0 and float(hinge.step_cost(edge, steps[:1])) > 0.0
+    with pytest.raises(ValueError, match="margin"):
+        MarginCost(_Hinge(), margin=0.0)
+
+
+class _Hinge(_LinearStepCost):
+    """c = max(x_1, 0): the half-plane x_1 > 0 is forbidden."""
+
+    def __init__(self):
+        super().__init__([1.0], dims=[1])
+
+    def cost(self, x, steps):
+        return super().cost(x, steps).clamp(min=0.0)
+
+
+def test_the_tabulated_margin_cost_matches_the_cost_it_tabulates():
+    points = torch.rand(4, 6, 3, generator=torch.Generator().manual_seed(1)) * 4 - 2
+    steps = torch.zeros(4, dtype=torch.long)
+    # Without a margin: the network's own cost, up to the interpolation.
+    model = CostModel(3, feature_dims=[0, 2], fourier_octaves=2)
+    table = GridMarginCost(model, margin=0.0)
+    with torch.no_grad():
+        assert torch.allclose(table.step_cost(points, steps), model.cost(points, steps), atol=2e-3)
+    # With one: the worst cost within the disc; for c = max(y, 0) that is max(y + margin, 0).
+    dilated = GridMarginCost(_Hinge(), margin=0.1, dims=[0, 1])
+    expected = (points[..., 1] + 0.1).clamp(min=0.0)
+    assert torch.allclose(dilated.step_cost(points, steps), expected, atol=0.01)
+    # Differentiable in the positions, as guidance needs: the cost grows toward the forbidden side.
+    inside = torch.tensor([[[0.3, 0.05, 0.0]]], requires_grad=True)
+    dilated.cost_value(inside, steps[:1], 0.99).sum().backward()
+    assert inside.grad[0, 0, 1] > 0.5 and abs(float(inside.grad[0, 0, 0])) < 1e-6
+    # The planner's choice: tabulated for two dims, the offsets otherwise, nothing without a margin.
+    assert isinstance(planner_cost(model, 0.1), GridMarginCost)
+    assert isinstance(planner_cost(CostModel(3, fourier_octaves=0), 0.1), MarginCost)
+    assert planner_cost(model, 0.0) is model
+    with pytest.raises(ValueError, match="two dims"):
+        GridMarginCost(CostModel(3), margin=0.1)

@@ -36,12 +36,15 @@ class ExICLConfig:
     held_out_fraction: float = 0.1  # trajectories kept out of training, for the AUC
     replan_every: int = 2  # planner: env steps between plans (results/planner_ablation.md)
     planner_candidates: int = 4  # planner: guided plans per replanning; it follows the best by V_r - lambda V_c
+    planner_cost_margin: float = 0.0  # planner: each planned step pays the worst cost within this normalised distance (planner.MarginCost; 0: off)
     checkpoint_every: int = 1_000  # model training steps between checkpoints
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)  # Algorithm 1
 
     def __post_init__(self) -> None:
         if self.diffusion_ema_decay is not None and not 0.0 < self.diffusion_ema_decay < 1.0:
             raise ValueError(f"diffusion_ema_decay must be in (0, 1) or None, got {self.diffusion_ema_decay}")
+        if self.planner_cost_margin < 0:
+            raise ValueError(f"planner_cost_margin must be >= 0, got {self.planner_cost_margin}")
         if not 1 <= self.inverse_dynamics_lookahead < self.diffusion.horizon:
             raise ValueError(
                 f"inverse_dynamics_lookahead must be in [1, horizon - 1 = {self.diffusion.horizon - 1}], "
@@ -82,6 +85,12 @@ class ExICLConfig:
 # plain); on UMaze both are feasible, so it stays plain. Seed 0 only: the seed-1 2Walls
 # run still violates (0.19 / 5.81 over 100 episodes).
 QUICK_FOURIER_OCTAVES = {"ExICL/PointMaze-2Walls-v0": 2}
+
+# Quick profile: the planner's cost margin (normalised units; planner.GridMarginCost), per maze
+# (results/planner_sweep/README.md, "Cost margin"). On 2Walls the plans clipped a bar end that
+# the learned map leaves ~0.1 m short (seed 1: 0.20 / 5.20 over 20 episodes; margin 0.2:
+# 1.00 / 0.00). Planner-only: a finished run takes it by rerunning `exicl train`.
+QUICK_PLANNER_COST_MARGIN = {"ExICL/PointMaze-2Walls-v0": 0.2}
 
 # Table 3 of the paper: (lambda init, lambda lr, guide scale, cost lr, cost update steps).
 PAPER_TABLE3 = {
@@ -142,6 +151,7 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
         seed=seed,
         cost_feature_dims=position if maze else None,
         cost_fourier_octaves=QUICK_FOURIER_OCTAVES.get(env_id, 0),
+        planner_cost_margin=QUICK_PLANNER_COST_MARGIN.get(env_id, 0.0),
         exploration=ExplorationConfig(
             match_quantile=match_quantile,
             deltas=(0.0, 0.05, 0.2),

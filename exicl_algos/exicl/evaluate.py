@@ -8,7 +8,7 @@ import numpy as np
 
 from exicl_algos.constraint_metrics import PairCost, constraint_map_iou, labelled_pairs, set_diversity
 from exicl_algos.evaluation import evaluate_batched_policy
-from exicl_algos.exicl.planner import DiffusionPlanner
+from exicl_algos.exicl.planner import DiffusionPlanner, planner_cost
 from exicl_algos.exicl.set_analysis import scored_trajectories, trajectory_costs
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run, pair_cost
 from exicl_envs.registry import get_entry
@@ -32,7 +32,7 @@ def _planner(run_dir: Path, loaded: tuple, seed: int, select: str | int) -> Diff
         diffusion,
         normalizer,
         config.exploration.verifier,
-        cost=model,
+        cost=planner_cost(model, config.planner_cost_margin),
         lagrange_multiplier=member.lagrange_multiplier,
         reward=lambda x, steps: value(x, steps),
         replan_every=config.replan_every,

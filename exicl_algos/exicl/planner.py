@@ -13,9 +13,18 @@ each action is ``g(current state, planned state k steps ahead)`` (k = the
 model's ``lookahead``), so the ball tracks
 the planned states even when the plan's own actions would not realise them;
 without one, the plan's actions are played open loop.
+
+Margin (:class:`MarginCost`): the plans are imprecise by several centimetres
+(``results/planner_diagnosis/``), and a learned boundary sits where the experts
+stopped, not where the ball would first touch. With ``cost_margin`` > 0 the
+planner charges every planned step the worst cost found within that distance
+of it, so its plans keep clear of the learned boundary by about that much.
 """
 
 from __future__ import annotations
+
+import itertools
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -23,6 +32,135 @@ import torch
 from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics
 from exicl_algos.exicl.verifier import CostValue, RewardValue, VerifierConfig, generate_plans
+
+
+class MarginCost(torch.nn.Module):
+    """A cost value that charges each step the worst per-step cost within ``margin`` of it.
+
+    V_c(x) = sum_t gamma^t max_o c(x_t + o), over the offsets o = 0 and ``margin`` times
+    every direction in {-1, 0, 1}^d (normalised to unit length) across the ``dims`` of
+    x_t the cost reads (d <= 3; more dims use the 2d axis directions only). Distances are
+    in normalised units. ``cost`` must expose per-step costs as ``cost(x, steps)`` (a
+    :class:`~exicl_algos.exicl.cost_model.CostModel` does; its ``feature_dims`` are the
+    default ``dims``).
+    """
+
+    def __init__(self, cost: torch.nn.Module, margin: float, dims: Sequence[int] | None = None) -> None:
+        super().__init__()
+        if margin <= 0:
+            raise ValueError(f"margin must be > 0, got {margin}")
+        if dims is None:
+            if not hasattr(cost, "feature_dims"):
+                raise ValueError("MarginCost needs dims for a cost without feature_dims")
+            dims = [int(d) for d in cost.feature_dims]
+        self.cost, self.margin, self.dims = cost, float(margin), list(dims)
+        if len(self.dims) <= 3:
+            directions = [d for d in itertools.product((-1.0, 0.0, 1.0), repeat=len(self.dims)) if any(d)]
+        else:
+            directions = [tuple(float(sign) * (i == k) for i in range(len(self.dims))) for k in range(len(self.dims)) for sign in (-1, 1)]
+        unit = torch.tensor(directions, dtype=torch.float32)
+        unit = unit / unit.norm(dim=1, keepdim=True)
+        self.register_buffer("offsets", torch.cat([torch.zeros(1, len(self.dims)), self.margin * unit]), persistent=False)
+
+    def step_cost(self, x: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """max_o c(x_t + o) per step, (B, H)."""
+        batch, horizon, width = x.shape
+        shift = x.new_zeros(len(self.offsets), width)
+        shift[:, self.dims] = self.offsets.to(x.dtype)
+        shifted = (x[None] + shift[:, None, None, :]).reshape(-1, horizon, width)  # offset-major
+        costs = self.cost.cost(shifted, steps.reshape(-1).repeat(len(self.offsets)))
+        return costs.reshape(len(self.offsets), batch, horizon).max(dim=0).values
+
+    def cost_value(self, x: torch.Tensor, steps: torch.Tensor, gamma: float) -> torch.Tensor:
+        discounts = gamma ** torch.arange(x.shape[1], device=x.device, dtype=x.dtype)
+        return (self.step_cost(x, steps) * discounts).sum(dim=-1)
+
+
+class GridMarginCost(torch.nn.Module):
+    """:class:`MarginCost` for a cost that reads two dims of x_t (the mazes' ball position), tabulated.
+
+    For each diffusion step it is asked about, the per-step cost is evaluated once on a
+    grid (``resolution`` apart over ``bounds``, normalised units), dilated by a disc of
+    radius ``margin`` (each node takes the worst cost of the nodes within it; 0: none) and
+    then read by bilinear interpolation, differentiable in the positions. Guidance
+    evaluates the cost at every step of every plan several times per denoising step, so
+    a table makes the margin cheaper than the network itself (``MarginCost`` evaluates
+    the network nine times per step). Positions outside ``bounds`` read the border.
+    """
+
+    def __init__(
+        self,
+        cost: torch.nn.Module,
+        margin: float,
+        dims: Sequence[int] | None = None,
+        bounds: tuple[float, float, float, float] = (-3.0, 3.0, -3.0, 3.0),
+        resolution: float = 0.02,
+        reduce: str = "max",
+    ) -> None:
+        super().__init__()
+        if reduce not in ("max", "mean"):
+            raise ValueError(f"reduce must be 'max' or 'mean', got {reduce!r}")
+        self.reduce = reduce
+        dims = [int(d) for d in (cost.feature_dims if dims is None else dims)]
+        if len(dims) != 2:
+            raise ValueError(f"GridMarginCost tabulates a cost of two dims, got dims {dims}")
+        if margin < 0 or resolution <= 0:
+            raise ValueError(f"need margin >= 0 and resolution > 0, got {margin} and {resolution}")
+        x_min, x_max, y_min, y_max = bounds
+        if not (x_min < x_max and y_min < y_max):
+            raise ValueError(f"bounds must be (x_min, x_max, y_min, y_max) with min < max, got {bounds}")
+        self.cost, self.margin, self.dims, self.bounds = cost, float(margin), dims, bounds
+        self.xs = torch.arange(x_min, x_max + resolution / 2, resolution)
+        self.ys = torch.arange(y_min, y_max + resolution / 2, resolution)
+        reach = int(margin / resolution)
+        self.disc = [(i, j) for i in range(-reach, reach + 1) for j in range(-reach, reach + 1) if (i * i + j * j) * resolution**2 <= margin**2 + 1e-12]
+        self._tables: dict[int, torch.Tensor] = {}
+
+    def table(self, step: int, width: int) -> torch.Tensor:
+        """The dilated per-step cost on the grid at diffusion step ``step``, (len(ys), len(xs))."""
+        if step not in self._tables:
+            grid_y, grid_x = torch.meshgrid(self.ys, self.xs, indexing="ij")
+            points = torch.zeros(grid_x.numel(), 1, width)
+            points[:, 0, self.dims[0]], points[:, 0, self.dims[1]] = grid_x.reshape(-1), grid_y.reshape(-1)
+            with torch.no_grad():
+                values = self.cost.cost(points, torch.full((len(points),), step, dtype=torch.long))
+            values = values.reshape(grid_x.shape)
+            reach = max(abs(i) for i, _ in self.disc)
+            padded = torch.nn.functional.pad(values[None, None], (reach,) * 4, mode="replicate")[0, 0]
+            rows, cols = values.shape
+            shifted = torch.stack([padded[reach + i : reach + i + rows, reach + j : reach + j + cols] for i, j in self.disc])
+            self._tables[step] = shifted.max(dim=0).values if self.reduce == "max" else shifted.mean(dim=0)
+        return self._tables[step]
+
+    def step_cost(self, x: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """Interpolated dilated cost per step, (B, H)."""
+        x_min, x_max, y_min, y_max = self.bounds
+        # grid_sample reads (x, y) in [-1, 1]; with align_corners the ends are the corner nodes.
+        u = 2 * (x[..., self.dims[0]] - x_min) / (float(self.xs[-1]) - x_min) - 1
+        v = 2 * (x[..., self.dims[1]] - y_min) / (float(self.ys[-1]) - y_min) - 1
+        out = x.new_zeros(x.shape[:2])
+        steps = steps.reshape(-1)
+        for step in steps.unique().tolist():
+            rows = steps == step
+            table = self.table(int(step), x.shape[-1]).to(x.dtype)[None, None]
+            where = torch.stack([u[rows], v[rows]], dim=-1).reshape(1, -1, 1, 2)
+            values = torch.nn.functional.grid_sample(table, where, mode="bilinear", padding_mode="border", align_corners=True)
+            out = out.index_put((rows.nonzero()[:, 0],), values.reshape(-1, x.shape[1]))
+        return out
+
+    def cost_value(self, x: torch.Tensor, steps: torch.Tensor, gamma: float) -> torch.Tensor:
+        discounts = gamma ** torch.arange(x.shape[1], device=x.device, dtype=x.dtype)
+        return (self.step_cost(x, steps) * discounts).sum(dim=-1)
+
+
+def planner_cost(cost: torch.nn.Module, margin: float) -> torch.nn.Module:
+    """The cost the planner guides with: ``cost`` itself (margin 0), or with a margin
+    (tabulated when it reads two dims, else :class:`MarginCost`)."""
+    if margin == 0:
+        return cost
+    if len(getattr(cost, "feature_dims", ())) == 2:
+        return GridMarginCost(cost, margin)
+    return MarginCost(cost, margin)
 
 
 class DiffusionPlanner:

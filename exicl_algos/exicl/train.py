@@ -194,10 +194,11 @@ def train_inverse_dynamics(
     return inverse_dynamics.eval(), seconds
 
 
+# ExICLConfig fields only the evaluation planner reads: a finished run takes new values without re-exploring.
+PLANNER_ONLY_FIELDS = ("replan_every", "planner_candidates", "planner_cost_margin")
 # ExICLConfig fields the trained models do not depend on (phi is made anew by every exploration).
 EXPLORATION_ONLY_FIELDS = (
-    "exploration", "replan_every", "planner_candidates", "cost_hidden", "cost_state_only", "cost_feature_dims",
-    "cost_fourier_octaves",
+    "exploration", *PLANNER_ONLY_FIELDS, "cost_hidden", "cost_state_only", "cost_feature_dims", "cost_fourier_octaves",
 )
 
 
@@ -212,11 +213,14 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         # Through from_dict, so fields added since the run started compare at their defaults.
         recorded = json.loads(json.dumps(ExICLConfig.from_dict(json.loads(config_path.read_text())).as_dict()))
         current = json.loads(json.dumps(config.as_dict()))
-        for exploration_only in EXPLORATION_ONLY_FIELDS:
-            recorded.pop(exploration_only, None)
-            current.pop(exploration_only, None)
-        if recorded != current:
+        changed = {name for name in current if current[name] != recorded.get(name)}
+        if changed - set(EXPLORATION_ONLY_FIELDS):
             raise ValueError(f"{out} holds a run with a different config; use another --out")
+        if changed and changed <= set(PLANNER_ONLY_FIELDS) and (out / "run.json").is_file():
+            write_json(config_path, config.as_dict())
+            if progress:
+                tqdm.write(f"{out}: finished run, new planner settings ({', '.join(sorted(changed))}); models and set reused")
+            return FeasibleSet.load(out / "constraints")
     write_json(config_path, config.as_dict())
     torch.manual_seed(config.seed)
 
