@@ -88,8 +88,10 @@ QUICK_FOURIER_OCTAVES = {"ExICL/PointMaze-2Walls-v0": 2}
 
 # Quick profile: the planner's cost margin (normalised units; planner.GridMarginCost), per maze
 # (results/planner_sweep/README.md, "Cost margin"). On 2Walls the plans clipped a bar end that
-# the learned map leaves ~0.1 m short (seed 1: 0.20 / 5.20 over 20 episodes; margin 0.2:
-# 1.00 / 0.00). Planner-only: a finished run takes it by rerunning `exicl train`.
+# the learned map leaves ~0.1 m short. 100 episodes, feasible reward / cost, margin 0 -> 0.2:
+# seed 1 0.19 / 5.81 -> 0.96 / 0.06, seed 0 0.98 / 0.06 -> 0.79 / 0.71 (better on the mean of
+# the two). L and UMaze were not swept. Planner-only: rerunning `exicl train` on a finished
+# run applies it without exploring again.
 QUICK_PLANNER_COST_MARGIN = {"ExICL/PointMaze-2Walls-v0": 0.2}
 
 # Table 3 of the paper: (lambda init, lambda lr, guide scale, cost lr, cost update steps).
