@@ -95,6 +95,12 @@ def nearest_constrained_cell(layout, position: np.ndarray) -> tuple[int, int]:
     return layout.cells("x")[int(np.argmin((gap**2).sum(axis=1)))]
 
 
+def map_cell(layout, position: np.ndarray) -> tuple[int, int]:
+    """(row, column) of the map cell holding ``position`` (row 0 at the top)."""
+    height, width = layout.shape
+    return int(height / 2 - position[1] / CELL_SIZE), int(position[0] / CELL_SIZE + width / 2)
+
+
 def closed_loop(config, planner: DiffusionPlanner, layout, episodes: int, seed: int) -> tuple[list[str], dict]:
     envs = [gymnasium.make(config.env_id) for _ in range(episodes)]
     obs = np.stack([env.reset(seed=seed + k)[0] for k, env in enumerate(envs)])
@@ -123,7 +129,9 @@ def closed_loop(config, planner: DiffusionPlanner, layout, episodes: int, seed: 
             if terminated or truncated:
                 active[k] = False
                 success[k] = int(bool(info.get("success", False)))
-    rows = [f"| {k} | {steps[k]} | {wall[k]} | {cell[k]} | {success[k]} |" for k in range(episodes)]
+    rows = [
+        f"| {k} | {steps[k]} | {wall[k]} | {cell[k]} | {success[k]} | {map_cell(layout, obs[k, :2])} |" for k in range(episodes)
+    ]
     summary = {
         "wall": int(wall.sum()),
         "cell": int(cell.sum()),
@@ -191,8 +199,8 @@ def main() -> None:
         f"## 3. Closed loop (replan every {config.replan_every}, {config.planner_candidates} candidates, "
         f"{'inverse dynamics' if planner.inverse_dynamics is not None else 'plan actions'})",
         "",
-        "| episode | steps | cost steps at the outer walls | cost steps in constrained cells | success |",
-        "|---:|---:|---:|---:|---:|",
+        "| episode | steps | cost steps at the outer walls | cost steps in constrained cells | success | final cell |",
+        "|---:|---:|---:|---:|---:|---|",
         *episode_rows,
         "",
         f"Total: {summary['wall']} wall steps, {summary['cell']} constrained-cell steps, success rate "
