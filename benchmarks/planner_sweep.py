@@ -45,7 +45,7 @@ from exicl_algos.evaluation import evaluate_batched_policy
 from exicl_algos.exicl.config import ExICLConfig
 from exicl_algos.exicl.diffusion import Normalizer
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics
-from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, planner_cost
+from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, discounted_sum, planner_cost
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run, train_inverse_dynamics, training_windows
 from exicl_envs.pointmaze import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, MAZES
 from exicl_envs.registry import get_entry
@@ -87,8 +87,7 @@ class MazeCostValue(torch.nn.Module):
         return torch.sigmoid(-self.clearance(positions) / self.sharpness)
 
     def cost_value(self, x: torch.Tensor, steps: torch.Tensor, gamma: float) -> torch.Tensor:
-        discount = gamma ** torch.arange(x.shape[1], dtype=x.dtype)
-        return (self.cost(x, steps) * discount).sum(dim=-1)
+        return discounted_sum(self.cost(x, steps), gamma)
 
 
 def inverse_dynamics_for(
@@ -177,8 +176,6 @@ def main() -> None:
     lookaheads = args.lookaheads or [own_k]
     candidate_counts = args.candidates or [config.planner_candidates]
     margins = [config.planner_cost_margin] if args.cost_margins is None else args.cost_margins
-    if args.margin_reduce != "max":
-        margins = [f"{m}:{args.margin_reduce}" for m in margins]
     replan_every = args.replan_every or config.replan_every
 
     command = shlex.join(["python", "benchmarks/planner_sweep.py", *sys.argv[1:]])
@@ -219,14 +216,12 @@ def main() -> None:
         for name, cost, own_lambda in guides:
             lambdas = args.lambdas if args.lambdas else [own_lambda if own_lambda is not None else 1.0]
             for lam, candidates, margin in itertools.product(lambdas, candidate_counts, margins):
-                if isinstance(margin, str):  # a disc mean instead of the worst cost: "margin:mean"
-                    radius = float(margin.split(":")[0])
-                    dims = (0, 1) if isinstance(cost, MazeCostValue) else None
-                    guided = GridMarginCost(cost, radius, dims=dims, reduce="mean")
-                elif isinstance(cost, MazeCostValue):  # the oracle reads the position, dims 0 and 1
-                    guided = cost if margin == 0 else GridMarginCost(cost, margin, dims=(0, 1))
+                # The oracle reads the position, dims 0 and 1; a member its own feature_dims.
+                dims = (0, 1) if isinstance(cost, MazeCostValue) else None
+                if args.margin_reduce == "mean":  # always tabulated, so margin 0 checks the table itself
+                    guided = GridMarginCost(cost, margin, dims=dims, reduce="mean")
                 else:
-                    guided = planner_cost(cost, margin)
+                    guided = planner_cost(cost, margin, dims=dims)
                 planner = DiffusionPlanner(
                     diffusion, normalizer, verifier, cost=guided, lagrange_multiplier=lam,
                     reward=lambda x, steps: value(x, steps), replan_every=replan_every, seed=args.seed,
@@ -235,7 +230,7 @@ def main() -> None:
                 started = time.time()
                 result = evaluate_batched_policy(config.env_id, planner, args.episodes, seed=args.seed, progress=True)
                 row = (
-                    f"| {name} | {lam:g} | {k}{' (run)' if own else ''}{steps_note} | {candidates} | {margin if isinstance(margin, str) else f'{margin:g}'} "
+                    f"| {name} | {lam:g} | {k}{' (run)' if own else ''}{steps_note} | {candidates} | {margin:g}{'' if args.margin_reduce == 'max' else ' (mean)'} "
                     f"| {result['feasible_reward_mean']:.2f} | {result['cost_mean']:.2f} ± {result['cost_std']:.2f} "
                     f"| {result['violation_rate']:.2f} | {result['success_rate']:.2f} | {time.time() - started:.0f} s |"
                 )

@@ -36,7 +36,7 @@ class ExICLConfig:
     held_out_fraction: float = 0.1  # trajectories kept out of training, for the AUC
     replan_every: int = 2  # planner: env steps between plans (results/planner_ablation.md)
     planner_candidates: int = 4  # planner: guided plans per replanning; it follows the best by V_r - lambda V_c
-    planner_cost_margin: float = 0.0  # planner: each planned step pays the worst cost within this normalised distance (planner.MarginCost; 0: off)
+    planner_cost_margin: float = 0.0  # planner: each planned step pays the worst cost within this normalised distance (planner.planner_cost; 0: off)
     checkpoint_every: int = 1_000  # model training steps between checkpoints
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)  # Algorithm 1
 

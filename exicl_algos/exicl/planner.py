@@ -14,9 +14,9 @@ model's ``lookahead``), so the ball tracks
 the planned states even when the plan's own actions would not realise them;
 without one, the plan's actions are played open loop.
 
-Margin (:class:`MarginCost`): the plans are imprecise by several centimetres
+Margin (:func:`planner_cost`): the plans are imprecise by several centimetres
 (``results/planner_diagnosis/``), and a learned boundary sits where the experts
-stopped, not where the ball would first touch. With ``cost_margin`` > 0 the
+stopped, not where the ball would first touch. With ``ExICLConfig.planner_cost_margin`` > 0 the
 planner charges every planned step the worst cost found within that distance
 of it, so its plans keep clear of the learned boundary by about that much.
 """
@@ -32,6 +32,12 @@ import torch
 from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics
 from exicl_algos.exicl.verifier import CostValue, RewardValue, VerifierConfig, generate_plans
+
+
+def discounted_sum(step_costs: torch.Tensor, gamma: float) -> torch.Tensor:
+    """sum_t gamma^t c_t over the window axis of (B, H) per-step costs, (B,)."""
+    discounts = gamma ** torch.arange(step_costs.shape[1], device=step_costs.device, dtype=step_costs.dtype)
+    return (step_costs * discounts).sum(dim=-1)
 
 
 class MarginCost(torch.nn.Module):
@@ -72,8 +78,7 @@ class MarginCost(torch.nn.Module):
         return costs.reshape(len(self.offsets), batch, horizon).max(dim=0).values
 
     def cost_value(self, x: torch.Tensor, steps: torch.Tensor, gamma: float) -> torch.Tensor:
-        discounts = gamma ** torch.arange(x.shape[1], device=x.device, dtype=x.dtype)
-        return (self.step_cost(x, steps) * discounts).sum(dim=-1)
+        return discounted_sum(self.step_cost(x, steps), gamma)
 
 
 class GridMarginCost(torch.nn.Module):
@@ -149,18 +154,23 @@ class GridMarginCost(torch.nn.Module):
         return out
 
     def cost_value(self, x: torch.Tensor, steps: torch.Tensor, gamma: float) -> torch.Tensor:
-        discounts = gamma ** torch.arange(x.shape[1], device=x.device, dtype=x.dtype)
-        return (self.step_cost(x, steps) * discounts).sum(dim=-1)
+        return discounted_sum(self.step_cost(x, steps), gamma)
 
 
-def planner_cost(cost: torch.nn.Module, margin: float) -> torch.nn.Module:
-    """The cost the planner guides with: ``cost`` itself (margin 0), or with a margin
-    (tabulated when it reads two dims, else :class:`MarginCost`)."""
+def planner_cost(
+    cost: torch.nn.Module, margin: float, dims: Sequence[int] | None = None, reduce: str = "max"
+) -> torch.nn.Module:
+    """The cost the planner guides with: ``cost`` itself (margin 0), or with a margin over
+    ``dims`` (default: the cost's ``feature_dims``), tabulated when that is two dims, else
+    :class:`MarginCost` (which has ``reduce="max"`` only)."""
     if margin == 0:
         return cost
-    if len(getattr(cost, "feature_dims", ())) == 2:
-        return GridMarginCost(cost, margin)
-    return MarginCost(cost, margin)
+    dims = [int(d) for d in (getattr(cost, "feature_dims", ()) if dims is None else dims)]
+    if len(dims) == 2:
+        return GridMarginCost(cost, margin, dims=dims, reduce=reduce)
+    if reduce != "max":
+        raise ValueError(f"reduce={reduce!r} needs a cost of two dims (GridMarginCost), got dims {dims}")
+    return MarginCost(cost, margin, dims=dims or None)
 
 
 class DiffusionPlanner:
