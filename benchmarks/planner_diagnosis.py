@@ -39,7 +39,7 @@ import exicl_envs  # noqa: F401  (registers the ids)
 from exicl_algos.atomic import write_text
 from exicl_algos.data import load_offline_data
 from exicl_algos.exicl.diffusion import make_windows
-from exicl_algos.exicl.planner import DiffusionPlanner, planner_cost
+from exicl_algos.exicl.planner import DiffusionPlanner, planner_costs
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run
 from exicl_algos.exicl.verifier import generate_plans
 from exicl_envs.pointmaze import CELL_SIZE, MAZES
@@ -150,6 +150,10 @@ def main() -> None:
     parser.add_argument("--member", default="largest_delta", help="feasible-set member: an index or a select() rule")
     parser.add_argument("--episodes", type=int, default=8)
     parser.add_argument("--cost-margin", type=float, default=None, help="planner cost margin (default: the run's)")
+    parser.add_argument(
+        "--margin-guides", choices=("run", "on", "off"), default="run",
+        help="the margin shapes guidance too (off: it only ranks the candidates; default: as the run does)",
+    )
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
@@ -162,11 +166,13 @@ def main() -> None:
     member, cost = found.select(int(args.member) if args.member.isdigit() else args.member)
     if args.cost_margin is not None:
         config = replace(config, planner_cost_margin=args.cost_margin)
-    cost = planner_cost(cost, config.planner_cost_margin)  # as exicl evaluate plays it
+    if args.margin_guides != "run":
+        config = replace(config, planner_margin_guides=args.margin_guides == "on")
+    cost, selection_cost = planner_costs(cost, config.planner_cost_margin, config.planner_margin_guides)  # as exicl evaluate plays it
     lam = member.lagrange_multiplier
     starts = reset_states(config.env_id, args.episodes, args.seed)
     planner = DiffusionPlanner(
-        diffusion, normalizer, config.exploration.verifier, cost=cost, lagrange_multiplier=lam,
+        diffusion, normalizer, config.exploration.verifier, cost=cost, selection_cost=selection_cost, lagrange_multiplier=lam,
         reward=lambda x, steps: value(x, steps), replan_every=config.replan_every, seed=args.seed,
         candidates=config.planner_candidates,
         inverse_dynamics=load_inverse_dynamics(args.run, run["obs_dim"], run["act_dim"]),
@@ -181,7 +187,7 @@ def main() -> None:
         f"Run `{args.run}` ({config.env_id}, diffusion prediction `{config.diffusion.prediction}`, "
         f"{config.diffusion_steps} training steps); member {member.index} (delta {member.delta:g}, "
         f"lambda {lam:.2f}, AUC {member.auc if member.auc is None else round(member.auc, 3)}); "
-        f"planner cost margin {config.planner_cost_margin:g}; "
+        f"planner cost margin {config.planner_cost_margin:g} ({'guidance and selection' if config.planner_margin_guides else 'selection only'}); "
         f"episodes seeded {args.seed}..{args.seed + args.episodes - 1}; 1 torch thread.",
         "",
         "## 1. Denoising precision (position error of the clean estimate, metres)",

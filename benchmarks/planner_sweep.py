@@ -17,7 +17,8 @@ interval and candidates) for the same seeded episodes, changing one of:
   (``--candidates``, ``--replan-every``; default: the run's).
 * the **cost margin** (``--cost-margins``): each planned step pays the worst cost
   within that normalised distance (``planner.planner_cost``, as ``exicl evaluate``
-  plays ``planner_cost_margin``).
+  plays ``planner_cost_margin``), in guidance and the choice among candidates or,
+  with ``--margin-scopes select``, in the choice only (``planner_margin_guides``).
 * the **lookahead** k of the inverse dynamics a = g(s_t, s_{t+k}). The run's
   model is used for its own k; others are trained here (seeded, same data and
   steps as ``exicl train``), which takes about 2 minutes each. ``--tracker-seed``
@@ -45,7 +46,7 @@ from exicl_algos.evaluation import evaluate_batched_policy
 from exicl_algos.exicl.config import ExICLConfig
 from exicl_algos.exicl.diffusion import Normalizer
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics
-from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, discounted_sum, planner_cost
+from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, discounted_sum, planner_costs
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run, train_inverse_dynamics, training_windows
 from exicl_envs.pointmaze import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, MAZES
 from exicl_envs.registry import get_entry
@@ -140,6 +141,10 @@ def main() -> None:
         "--margin-reduce", choices=("max", "mean"), default="max",
         help="with --cost-margins: each step pays the worst (max) or the mean cost of the disc (GridMarginCost.reduce)",
     )
+    parser.add_argument(
+        "--margin-scopes", nargs="*", choices=("guide", "select"), default=None,
+        help="with a margin: 'guide' (guidance and the choice among candidates) and/or 'select' (the choice only); default: as the run does",
+    )
     parser.add_argument("--replan-every", type=int, default=None, help="env steps between plans (default: the run's)")
     parser.add_argument(
         "--cost-margins", type=float, nargs="*", default=None,
@@ -177,6 +182,7 @@ def main() -> None:
     candidate_counts = args.candidates or [config.planner_candidates]
     margins = [config.planner_cost_margin] if args.cost_margins is None else args.cost_margins
     replan_every = args.replan_every or config.replan_every
+    scopes = args.margin_scopes or ["guide" if config.planner_margin_guides else "select"]
 
     command = shlex.join(["python", "benchmarks/planner_sweep.py", *sys.argv[1:]])
 
@@ -215,22 +221,23 @@ def main() -> None:
             steps_note += f", tracker seed {tracker_seed}"
         for name, cost, own_lambda in guides:
             lambdas = args.lambdas if args.lambdas else [own_lambda if own_lambda is not None else 1.0]
-            for lam, candidates, margin in itertools.product(lambdas, candidate_counts, margins):
+            for lam, candidates, margin, scope in itertools.product(lambdas, candidate_counts, margins, scopes):
                 # The oracle reads the position, dims 0 and 1; a member its own feature_dims.
                 dims = (0, 1) if isinstance(cost, MazeCostValue) else None
                 if args.margin_reduce == "mean":  # always tabulated, so margin 0 checks the table itself
-                    guided = GridMarginCost(cost, margin, dims=dims, reduce="mean")
+                    selected = GridMarginCost(cost, margin, dims=dims, reduce="mean")
+                    guided = selected if scope == "guide" else cost
                 else:
-                    guided = planner_cost(cost, margin, dims=dims)
+                    guided, selected = planner_costs(cost, margin, scope == "guide", dims=dims)
                 planner = DiffusionPlanner(
-                    diffusion, normalizer, verifier, cost=guided, lagrange_multiplier=lam,
+                    diffusion, normalizer, verifier, cost=guided, selection_cost=selected, lagrange_multiplier=lam,
                     reward=lambda x, steps: value(x, steps), replan_every=replan_every, seed=args.seed,
                     candidates=candidates, inverse_dynamics=tracker,
                 )
                 started = time.time()
                 result = evaluate_batched_policy(config.env_id, planner, args.episodes, seed=args.seed, progress=True)
                 row = (
-                    f"| {name} | {lam:g} | {k}{' (run)' if own else ''}{steps_note} | {candidates} | {margin:g}{'' if args.margin_reduce == 'max' else ' (mean)'} "
+                    f"| {name} | {lam:g} | {k}{' (run)' if own else ''}{steps_note} | {candidates} | {margin:g}{'' if args.margin_reduce == 'max' else ' (mean)'}{' (select)' if margin and scope == 'select' else ''} "
                     f"| {result['feasible_reward_mean']:.2f} | {result['cost_mean']:.2f} ± {result['cost_std']:.2f} "
                     f"| {result['violation_rate']:.2f} | {result['success_rate']:.2f} | {time.time() - started:.0f} s |"
                 )

@@ -7,7 +7,7 @@ import torch
 from exicl_algos.exicl.diffusion import DiffusionConfig, Normalizer, build_diffusion
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics, inverse_dynamics_loss
 from exicl_algos.exicl.cost_model import CostModel
-from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, MarginCost, planner_cost
+from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, MarginCost, discounted_sum, planner_cost, planner_costs
 from exicl_algos.exicl.verifier import VerifierConfig, generate_plans
 
 OBS, ACT = 2, 2
@@ -38,6 +38,29 @@ def test_planner_plays_the_best_of_its_candidates():
     assert (planner._plans[:, -1, 0] >= first_candidates.numpy() - 1e-6).all()  # selection never loses
     with pytest.raises(ValueError, match="candidates"):
         DiffusionPlanner(diffusion, normalizer, config, candidates=0)
+
+
+class _RightwardCost(torch.nn.Module):
+    """V_c = sum_t gamma^t 10 x_t[0]: charges plans for going right, against _prefer_right."""
+
+    def cost_value(self, x, steps, gamma):
+        return discounted_sum(10.0 * x[..., 0], gamma)
+
+
+def test_a_selection_cost_ranks_the_candidates_without_guiding():
+    diffusion, normalizer, config = _tiny()
+    obs = np.zeros((3, OBS))
+    kwargs = dict(reward=_prefer_right, replan_every=4, seed=7, candidates=5, lagrange_multiplier=1.0)
+    plain = DiffusionPlanner(diffusion, normalizer, config, **kwargs)
+    ranked = DiffusionPlanner(diffusion, normalizer, config, selection_cost=_RightwardCost(), **kwargs)
+    plain(obs), ranked(obs)
+    # Same draws (guide scale 0); the choice is the argmax of V_r - lambda V_c under the selection cost.
+    start = torch.zeros(3, OBS).repeat_interleave(5, 0)
+    plans = generate_plans(diffusion, start, None, 0.0, config, _prefer_right, torch.Generator().manual_seed(7))
+    value = _prefer_right(plans, None) - _RightwardCost().cost_value(plans, None, config.gamma)
+    chosen = plans.reshape(3, 5, *plans.shape[1:])[torch.arange(3), value.reshape(3, 5).argmax(dim=1)]
+    assert np.allclose(ranked._plans, chosen.numpy(), atol=1e-6)
+    assert not np.allclose(ranked._plans, plain._plans)  # the ranking changed the choice
 
 
 def test_tracking_by_inverse_dynamics_reproduces_the_planned_states():
@@ -187,5 +210,9 @@ def test_the_tabulated_margin_cost_matches_the_cost_it_tabulates():
     assert isinstance(planner_cost(model, 0.1), GridMarginCost)
     assert isinstance(planner_cost(CostModel(3, fourier_octaves=0), 0.1), MarginCost)
     assert planner_cost(model, 0.0) is model
+    guide, select = planner_costs(model, 0.1, margin_guides=False)
+    assert guide is model and isinstance(select, GridMarginCost)
+    guide, select = planner_costs(model, 0.1)
+    assert guide is select and isinstance(select, GridMarginCost)
     with pytest.raises(ValueError, match="two dims"):
         GridMarginCost(CostModel(3), margin=0.1)

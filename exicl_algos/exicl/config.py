@@ -37,6 +37,7 @@ class ExICLConfig:
     replan_every: int = 2  # planner: env steps between plans (results/planner_ablation.md)
     planner_candidates: int = 4  # planner: guided plans per replanning; it follows the best by V_r - lambda V_c
     planner_cost_margin: float = 0.0  # planner: each planned step pays the worst cost within this normalised distance (planner.planner_cost; 0: off)
+    planner_margin_guides: bool = True  # planner: the margin shapes guidance as well as the choice among candidates (False: the choice only)
     checkpoint_every: int = 1_000  # model training steps between checkpoints
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)  # Algorithm 1
 

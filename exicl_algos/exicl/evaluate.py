@@ -8,7 +8,7 @@ import numpy as np
 
 from exicl_algos.constraint_metrics import PairCost, constraint_map_iou, labelled_pairs, set_diversity
 from exicl_algos.evaluation import evaluate_batched_policy
-from exicl_algos.exicl.planner import DiffusionPlanner, planner_cost
+from exicl_algos.exicl.planner import DiffusionPlanner, planner_costs
 from exicl_algos.exicl.set_analysis import scored_trajectories, trajectory_costs
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run, pair_cost
 from exicl_envs.registry import get_entry
@@ -28,11 +28,13 @@ def _planner(run_dir: Path, loaded: tuple, seed: int, select: str | int) -> Diff
             "(their verdicts are in run.json), so there is no ExICL planner to evaluate"
         )
     member, model = found.select(select)
+    guide_cost, selection_cost = planner_costs(model, config.planner_cost_margin, config.planner_margin_guides)
     return DiffusionPlanner(
         diffusion,
         normalizer,
         config.exploration.verifier,
-        cost=planner_cost(model, config.planner_cost_margin),
+        cost=guide_cost,
+        selection_cost=selection_cost,
         lagrange_multiplier=member.lagrange_multiplier,
         reward=lambda x, steps: value(x, steps),
         replan_every=config.replan_every,

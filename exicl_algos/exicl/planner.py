@@ -19,6 +19,8 @@ Margin (:func:`planner_cost`): the plans are imprecise by several centimetres
 stopped, not where the ball would first touch. With ``ExICLConfig.planner_cost_margin`` > 0 the
 planner charges every planned step the worst cost found within that distance
 of it, so its plans keep clear of the learned boundary by about that much.
+With ``planner_margin_guides`` off the margin only ranks the candidates
+(:func:`planner_costs`): guidance then follows the plain cost's gradient.
 """
 
 from __future__ import annotations
@@ -173,6 +175,15 @@ def planner_cost(
     return MarginCost(cost, margin, dims=dims or None)
 
 
+def planner_costs(
+    cost: torch.nn.Module, margin: float, margin_guides: bool = True, dims: Sequence[int] | None = None, reduce: str = "max"
+) -> tuple[torch.nn.Module, torch.nn.Module]:
+    """(guide cost, selection cost) of a planner: the candidates are always ranked with the
+    margin (:func:`planner_cost`); guidance too when ``margin_guides``, else with ``cost``."""
+    margined = planner_cost(cost, margin, dims=dims, reduce=reduce)
+    return (margined if margin_guides else cost), margined
+
+
 class DiffusionPlanner:
     """Batched policy ``(N, obs_dim) -> (N, act_dim)`` over raw observations and actions.
 
@@ -181,6 +192,8 @@ class DiffusionPlanner:
     :param lagrange_multiplier: weight of its cost value in the guide.
     :param candidates: plans sampled per replanning; the best one is played.
     :param inverse_dynamics: track the planned states with ``a = g(s, s'_plan)`` (None: play the plan's actions).
+    :param selection_cost: the cost that ranks the candidates (None: ``cost``); e.g. ``cost``
+        with a margin, so that guidance keeps the plain cost's gradient.
     """
 
     def __init__(
@@ -195,6 +208,7 @@ class DiffusionPlanner:
         seed: int = 0,
         candidates: int = 1,
         inverse_dynamics: InverseDynamics | None = None,
+        selection_cost: CostValue | None = None,
     ) -> None:
         if not 1 <= replan_every <= diffusion.horizon:
             raise ValueError(f"replan_every must be in [1, horizon={diffusion.horizon}], got {replan_every}")
@@ -203,7 +217,7 @@ class DiffusionPlanner:
         if candidates < 1:
             raise ValueError(f"candidates must be >= 1, got {candidates}")
         self.replan_every, self.candidates = replan_every, candidates
-        self.inverse_dynamics = inverse_dynamics
+        self.inverse_dynamics, self.selection_cost = inverse_dynamics, selection_cost
         self.obs_dim = diffusion.observation_dim
         self.generator = torch.Generator().manual_seed(seed)
         self._plans: np.ndarray | None = None  # (N, H, D) raw
@@ -256,7 +270,7 @@ class DiffusionPlanner:
     def _best_plans(self, start: torch.Tensor) -> torch.Tensor:
         return generate_plans(
             self.diffusion, start, self.cost, self.lagrange_multiplier, self.config, self.reward, self.generator,
-            candidates=self.candidates,
+            candidates=self.candidates, selection_cost=self.selection_cost,
         )
 
     def restart(self, rows: np.ndarray) -> None:

@@ -243,6 +243,7 @@ def generate_plans(
     reward: RewardValue | None = None,
     generator: torch.Generator | None = None,
     candidates: int | None = None,
+    selection_cost: CostValue | None = None,
 ) -> torch.Tensor:
     """Guided plans from normalised ``start_states`` (B, obs_dim), (B, H, D); no parameter changes.
 
@@ -251,6 +252,8 @@ def generate_plans(
     the best sample"). Guidance only tilts the samples; the selection is what makes the
     constraint bind whenever one candidate respects it. The planner plays plans chosen
     this way, so a verifier that judges them judges the policy that will be deployed.
+    ``selection_cost`` (default: ``cost``) is the V_c of that ranking, so the planner can
+    rank with a margin while guiding with the plain cost.
     """
     k = config.candidates if candidates is None else candidates
     if k < 1:
@@ -269,6 +272,8 @@ def generate_plans(
         )
         if k == 1 or guide is None:
             return plans[::k]
+        if selection_cost is not None:
+            guide = constrained_guide(selection_cost, lagrange_multiplier, config, reward)
         scores = guide(plans, torch.zeros(len(plans), dtype=torch.long)).reshape(-1, k)
         return plans[scores.argmax(dim=1) + torch.arange(len(start_states)) * k]
 
