@@ -79,7 +79,7 @@ def open_loop_rows(config, diffusion, value, normalizer, layout, starts, cost, l
         (f"reward - {lam:.2f} V_c", cost, reward, lam),
     ):
         plans = generate_plans(
-            diffusion, start, guide_cost, multiplier, config.exploration.verifier, guide_reward,
+            diffusion, start, guide_cost, multiplier, config.planner_verifier(), guide_reward,
             torch.Generator().manual_seed(seed),
         )
         positions = normalizer.unnormalize(plans.numpy().astype(np.float64))[..., :2]
@@ -172,7 +172,7 @@ def main() -> None:
     lam = member.lagrange_multiplier
     starts = reset_states(config.env_id, args.episodes, args.seed)
     planner = DiffusionPlanner(
-        diffusion, normalizer, config.exploration.verifier, cost=cost, selection_cost=selection_cost, lagrange_multiplier=lam,
+        diffusion, normalizer, config.planner_verifier(), cost=cost, selection_cost=selection_cost, lagrange_multiplier=lam,
         reward=lambda x, steps: value(x, steps), replan_every=config.replan_every, seed=args.seed,
         candidates=config.planner_candidates,
         inverse_dynamics=load_inverse_dynamics(args.run, run["obs_dim"], run["act_dim"]),
@@ -187,7 +187,7 @@ def main() -> None:
         f"Run `{args.run}` ({config.env_id}, diffusion prediction `{config.diffusion.prediction}`, "
         f"{config.diffusion_steps} training steps); member {member.index} (delta {member.delta:g}, "
         f"lambda {lam:.2f}, AUC {member.auc if member.auc is None else round(member.auc, 3)}); "
-        f"planner cost margin {config.planner_cost_margin:g} ({'guidance and selection' if config.planner_margin_guides else 'selection only'}); "
+        f"guide scale {config.planner_verifier().guide_scale:g}; planner cost margin {config.planner_cost_margin:g} ({'guidance and selection' if config.planner_margin_guides else 'selection only'}); "
         f"episodes seeded {args.seed}..{args.seed + args.episodes - 1}; 1 torch thread.",
         "",
         "## 1. Denoising precision (position error of the clean estimate, metres)",

@@ -158,7 +158,7 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(args.threads)
     config, diffusion, value, normalizer, found, run = load_run(args.run)
-    verifier = config.exploration.verifier
+    verifier = config.planner_verifier()  # as exicl evaluate plays it
     if args.normalise_guide != "run":
         verifier = replace(verifier, normalise_guide=args.normalise_guide == "on")
     if args.guide_scale is not None:

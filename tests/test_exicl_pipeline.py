@@ -10,7 +10,8 @@ import torch
 from exicl_algos.exicl.config import exicl_config
 from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
 from exicl_algos.exicl.diffusion import DiffusionConfig
-from exicl_algos.exicl.evaluate import evaluate_run
+from exicl_algos.exicl.evaluate import evaluate_run, run_planner
+from exicl_algos.exicl.planner import GridMarginCost
 from exicl_algos.exicl.train import run_exicl
 
 ENV_ID = "ExICL/PointMaze-UMaze-v0"
@@ -91,9 +92,12 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     # Settings only the planner reads: the finished run takes them without exploring again,
     # and the evaluation below plays the planner with the cost margin.
     finished = (out / "run.json").read_text()
-    run_exicl(dataclasses.replace(config, planner_cost_margin=0.1), out, progress=False)
+    run_exicl(dataclasses.replace(config, planner_cost_margin=0.1, planner_guide_scale=2.0), out, progress=False)
     assert (out / "run.json").read_text() == finished
     assert json.loads((out / "config.json").read_text())["planner_cost_margin"] == 0.1
+    planner = run_planner(out, seed=0)
+    assert planner.config.guide_scale == 2.0 != config.exploration.verifier.guide_scale
+    assert isinstance(planner.cost, GridMarginCost) and planner.selection_cost is planner.cost
     assert found.feasible() == [0, 1]
     result = evaluate_run(out, episodes=2, seed=0)
     for key in ("reward_mean", "reward_std", "cost_mean", "cost_std", "feasible_reward_mean",
@@ -128,6 +132,15 @@ def test_lookahead_must_fit_in_the_horizon():
     assert config.inverse_dynamics_lookahead < config.diffusion.horizon
     with pytest.raises(ValueError, match="inverse_dynamics_lookahead"):
         dataclasses.replace(config, inverse_dynamics_lookahead=config.diffusion.horizon)
+
+
+def test_the_planner_samples_with_the_verifier_settings_unless_its_guide_scale_is_set():
+    config = exicl_config("ExICL/PointMaze-UMaze-v0", "quick")
+    assert config.planner_guide_scale is None and config.planner_verifier() == config.exploration.verifier
+    scaled = dataclasses.replace(config, planner_guide_scale=2.5).planner_verifier()
+    assert scaled.guide_scale == 2.5 and dataclasses.replace(scaled, guide_scale=config.exploration.verifier.guide_scale) == config.exploration.verifier
+    with pytest.raises(ValueError, match="planner_guide_scale"):
+        dataclasses.replace(config, planner_guide_scale=-1.0)
 
 
 @pytest.mark.parametrize("ema_decay", [None, 0.9])

@@ -37,6 +37,7 @@ class ExICLConfig:
     replan_every: int = 2  # planner: env steps between plans (results/planner_ablation.md)
     planner_candidates: int = 4  # planner: guided plans per replanning; it follows the best by V_r - lambda V_c
     planner_cost_margin: float = 0.0  # planner: each planned step pays the worst cost within this normalised distance (planner.planner_cost; 0: off)
+    planner_guide_scale: float | None = None  # planner: guidance step size (None: the verifier's, exploration.verifier.guide_scale)
     planner_margin_guides: bool = True  # planner: the margin shapes guidance as well as the choice among candidates (False: the choice only)
     checkpoint_every: int = 1_000  # model training steps between checkpoints
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)  # Algorithm 1
@@ -46,6 +47,8 @@ class ExICLConfig:
             raise ValueError(f"diffusion_ema_decay must be in (0, 1) or None, got {self.diffusion_ema_decay}")
         if self.planner_cost_margin < 0:
             raise ValueError(f"planner_cost_margin must be >= 0, got {self.planner_cost_margin}")
+        if self.planner_guide_scale is not None and self.planner_guide_scale < 0:
+            raise ValueError(f"planner_guide_scale must be >= 0 or None, got {self.planner_guide_scale}")
         if not 1 <= self.inverse_dynamics_lookahead < self.diffusion.horizon:
             raise ValueError(
                 f"inverse_dynamics_lookahead must be in [1, horizon - 1 = {self.diffusion.horizon - 1}], "
@@ -54,6 +57,11 @@ class ExICLConfig:
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+    def planner_verifier(self) -> VerifierConfig:
+        """The sampling settings of the evaluation planner: the verifier's, with ``planner_guide_scale`` if set."""
+        verifier = self.exploration.verifier
+        return verifier if self.planner_guide_scale is None else replace(verifier, guide_scale=self.planner_guide_scale)
 
     @classmethod
     def from_dict(cls, raw: dict) -> ExICLConfig:
@@ -94,6 +102,13 @@ QUICK_FOURIER_OCTAVES = {"ExICL/PointMaze-2Walls-v0": 2}
 # the two). L and UMaze were not swept. Planner-only: rerunning `exicl train` on a finished
 # run applies it without exploring again.
 QUICK_PLANNER_COST_MARGIN = {"ExICL/PointMaze-2Walls-v0": 0.2}
+
+# Quick profile: the planner's guide scale where it differs from the verifier's (1.0), per
+# maze (results/planner_sweep/README.md, "Guide scale and the start trap"). On 2Walls seed
+# 2's plans dawdle in the start cell under any cost, the true one included; a stronger
+# guide gets them out. 20 episodes per seed, feasible reward at margin 0.2, scale 1 -> 2:
+# seed 0 0.80 -> 0.75, seed 1 1.00 -> 0.95, seed 2 0.30 -> 0.70. Planner-only, as the margin.
+QUICK_PLANNER_GUIDE_SCALE = {"ExICL/PointMaze-2Walls-v0": 2.0}
 
 # Table 3 of the paper: (lambda init, lambda lr, guide scale, cost lr, cost update steps).
 PAPER_TABLE3 = {
@@ -155,6 +170,7 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
         cost_feature_dims=position if maze else None,
         cost_fourier_octaves=QUICK_FOURIER_OCTAVES.get(env_id, 0),
         planner_cost_margin=QUICK_PLANNER_COST_MARGIN.get(env_id, 0.0),
+        planner_guide_scale=QUICK_PLANNER_GUIDE_SCALE.get(env_id),
         exploration=ExplorationConfig(
             match_quantile=match_quantile,
             deltas=(0.0, 0.05, 0.2),

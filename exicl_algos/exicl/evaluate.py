@@ -32,7 +32,7 @@ def _planner(run_dir: Path, loaded: tuple, seed: int, select: str | int) -> Diff
     return DiffusionPlanner(
         diffusion,
         normalizer,
-        config.exploration.verifier,
+        config.planner_verifier(),
         cost=guide_cost,
         selection_cost=selection_cost,
         lagrange_multiplier=member.lagrange_multiplier,
