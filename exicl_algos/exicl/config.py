@@ -106,8 +106,9 @@ QUICK_PLANNER_COST_MARGIN = {"ExICL/PointMaze-2Walls-v0": 0.2}
 # Quick profile: the planner's guide scale where it differs from the verifier's (1.0), per
 # maze (results/planner_sweep/README.md, "Guide scale and the start trap"). On 2Walls seed
 # 2's plans dawdle in the start cell under any cost, the true one included; a stronger
-# guide gets them out. 20 episodes per seed, feasible reward at margin 0.2, scale 1 -> 2:
-# seed 0 0.80 -> 0.75, seed 1 1.00 -> 0.95, seed 2 0.30 -> 0.70. Planner-only, as the margin.
+# guide gets them out more often. 100 episodes, feasible reward at margin 0.2, scale 1 -> 2:
+# seed 0 0.79 -> 0.79, seed 1 0.96 -> 0.93, seed 2 0.18 -> 0.43 (mean cost 0.26 -> 0.49).
+# Planner-only, as the margin.
 QUICK_PLANNER_GUIDE_SCALE = {"ExICL/PointMaze-2Walls-v0": 2.0}
 
 # Table 3 of the paper: (lambda init, lambda lr, guide scale, cost lr, cost update steps).
