@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from exicl_algos.leaderboard.jobs import Job, load_result, run_jobs, suite_jobs
+from exicl_algos.leaderboard.jobs import Job, load_result, longest_first, run_jobs, suite_jobs
 from exicl_algos.leaderboard.tables import ROW_KEYS, aggregate, markdown, write_tables
 
 STAMP = {"command": "exicl leaderboard --quick", "git_commit": "abc123", "created": "now", "seeds": [0, 1], "versions": {"exicl": "0"}}
@@ -18,6 +18,14 @@ def _result(env_id, method, seed, reward, reward_std=0.0, cost=0.0):
         "feasible_reward_mean": reward, "feasible_reward_std": reward_std,
         "violation_rate": float(cost > 0), "success_rate": 1.0, "auc_mean": None, "constraint_set_size": None,
     }
+
+
+def test_the_pool_starts_the_long_jobs_first_and_keeps_the_rest_in_order():
+    jobs = suite_jobs("pointmaze", ["bc", "exicl", "icsdice"], seeds=1, quick=True)
+    ordered = longest_first(jobs)
+    assert sorted(map(repr, ordered)) == sorted(map(repr, jobs))
+    assert [j.method for j in ordered[:3]] == ["exicl"] * 3
+    assert ordered[3:] == [j for j in jobs if j.method != "exicl"]
 
 
 def test_suite_jobs_cover_envs_methods_seeds_and_the_expert():

@@ -129,6 +129,17 @@ def _evaluate_expert(job: Job) -> dict:
     return {**result, "method": EXPERT, "constraint_set_size": None, "auc_mean": None}
 
 
+# Methods whose jobs take far longer than the others' (ExICL trains a diffusion model and
+# explores: about 25 min per maze in the quick profile, against a few for BC or ICSDICE).
+LONG_METHODS = ("exicl",)
+
+
+def longest_first(jobs: list[Job]) -> list[Job]:
+    """``jobs`` with the long methods' first, otherwise in order: on a pool, a long job that
+    starts last would run alone at the end while the other workers idle."""
+    return sorted(jobs, key=lambda job: job.method not in LONG_METHODS)
+
+
 def run_jobs(jobs: list[Job], runs_root: Path, workers: int, progress: bool = True) -> tuple[list[dict], list[str]]:
     """Run the unfinished jobs on a process pool of ``workers`` (one torch thread each);
     returns (results, errors).
@@ -162,7 +173,7 @@ def run_jobs(jobs: list[Job], runs_root: Path, workers: int, progress: bool = Tr
     else:
         # spawn: torch and MuJoCo do not survive fork with threads started.
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(run_job, job, runs_root, threads): job for job in todo}
+            futures = {pool.submit(run_job, job, runs_root, threads): job for job in longest_first(todo)}
             for future in as_completed(futures):
                 finished(futures[future], future.result)
     bar.close()
