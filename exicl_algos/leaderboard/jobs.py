@@ -130,7 +130,7 @@ def _evaluate_expert(job: Job) -> dict:
 
 
 # Methods whose jobs take far longer than the others' (ExICL trains a diffusion model and
-# explores: about 25 min per maze in the quick profile, against a few for BC or ICSDICE).
+# explores: 15-25 min per maze in the quick profile; BC and ICSDICE train in 20-70 s on L).
 LONG_METHODS = ("exicl",)
 
 
