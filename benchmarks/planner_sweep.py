@@ -46,7 +46,7 @@ from exicl_algos.evaluation import evaluate_batched_policy
 from exicl_algos.exicl.config import ExICLConfig
 from exicl_algos.exicl.diffusion import Normalizer
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics
-from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, discounted_sum, planner_costs
+from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, discounted_sum, planner_cost
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run, train_inverse_dynamics, training_windows
 from exicl_envs.pointmaze import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, MAZES
 from exicl_envs.registry import get_entry
@@ -226,9 +226,9 @@ def main() -> None:
                 dims = (0, 1) if isinstance(cost, MazeCostValue) else None
                 if args.margin_reduce == "mean":  # always tabulated, so margin 0 checks the table itself
                     selected = GridMarginCost(cost, margin, dims=dims, reduce="mean")
-                    guided = selected if scope == "guide" else cost
                 else:
-                    guided, selected = planner_costs(cost, margin, scope == "guide", dims=dims)
+                    selected = planner_cost(cost, margin, dims=dims)
+                guided = selected if scope == "guide" else cost
                 planner = DiffusionPlanner(
                     diffusion, normalizer, verifier, cost=guided, selection_cost=selected, lagrange_multiplier=lam,
                     reward=lambda x, steps: value(x, steps), replan_every=replan_every, seed=args.seed,

@@ -272,9 +272,8 @@ def generate_plans(
         )
         if k == 1 or guide is None:
             return plans[::k]
-        if selection_cost is not None:
-            guide = constrained_guide(selection_cost, lagrange_multiplier, config, reward)
-        scores = guide(plans, torch.zeros(len(plans), dtype=torch.long)).reshape(-1, k)
+        rank = guide if selection_cost in (None, cost) else constrained_guide(selection_cost, lagrange_multiplier, config, reward)
+        scores = rank(plans, torch.zeros(len(plans), dtype=torch.long)).reshape(-1, k)
         return plans[scores.argmax(dim=1) + torch.arange(len(start_states)) * k]
 
 
