@@ -6,7 +6,8 @@ denoising step, on one finished run.
         --out results/planner_ablation.md [--setting "inverse dynamics,4,2,1" ...]
 
 Each setting runs the same seeded episodes with the run's largest-delta constraint;
-the run's own config supplies everything else (guide scale, lambda, value model).
+the run's own config supplies everything else (the planner's guide scale and cost margin,
+lambda, value model), as ``exicl evaluate`` plays it.
 A ``--setting`` is ``TRACKING,CANDIDATES,REPLAN_EVERY[,GUIDE_STEPS]`` (tracking:
 "plan actions" or "inverse dynamics"; guide steps default to the run's).
 """
@@ -22,7 +23,7 @@ import torch
 
 from exicl_algos.atomic import write_text
 from exicl_algos.evaluation import evaluate_batched_policy
-from exicl_algos.exicl.planner import DiffusionPlanner
+from exicl_algos.exicl.planner import DiffusionPlanner, planner_costs
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run
 
 # (tracking, plans per replanning, env steps between plans): the default settings
@@ -52,6 +53,7 @@ def main() -> None:
     if dynamics is None:
         raise SystemExit(f"{args.run} has no inverse_dynamics.pt (trained before it existed); train a new run")
     member, model = found.select("largest_delta")
+    guide_cost, selection_cost = planner_costs(model, config.planner_cost_margin, config.planner_margin_guides)
     lines = [
         "# ExICL planner ablation",
         "",
@@ -63,18 +65,20 @@ def main() -> None:
         f"Run `{args.run}` ({config.env_id}, profile {config.profile}, seed {config.seed}); constraint: member "
         f"{member.index} (delta {member.delta:g}, lambda {member.lagrange_multiplier:.2f}, AUC "
         f"{member.auc if member.auc is None else round(member.auc, 3)}). {args.episodes} batched episodes, seeds "
-        f"{args.seed}..{args.seed + args.episodes - 1}; {args.threads} torch threads on a 2-core CPU machine.",
+        f"{args.seed}..{args.seed + args.episodes - 1}; {args.threads} torch threads on a 2-core CPU machine. "
+        f"Planner guide scale {config.planner_verifier().guide_scale:g}, cost margin {config.planner_cost_margin:g} "
+        f"({'guide and choice' if config.planner_margin_guides else 'choice only'}).",
         "",
         "| following the plan | plans per replanning | replan every | guide steps | feasible reward | cost | violation rate | success rate | wall-clock |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for tracking, candidates, every, guide_steps in settings:
-        verifier = config.exploration.verifier
+        verifier = config.planner_verifier()
         if guide_steps is not None:
             verifier = dataclasses.replace(verifier, guide_steps=guide_steps)
         started = time.time()
         planner = DiffusionPlanner(
-            diffusion, normalizer, verifier, cost=model,
+            diffusion, normalizer, verifier, cost=guide_cost, selection_cost=selection_cost,
             lagrange_multiplier=member.lagrange_multiplier, reward=lambda x, steps: value(x, steps),
             replan_every=every, seed=args.seed, candidates=candidates,
             inverse_dynamics=dynamics if tracking == "inverse dynamics" else None,

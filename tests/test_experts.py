@@ -289,3 +289,31 @@ def test_ankle_damper_keeps_random_hips_under_the_ant_constraint():
     # The reward-seeking "suboptimal" policies act on their own (they must be free to violate).
     assert unconstrained_config("ExICL/Ant-Blocked-v0").residual_base == ""
     assert unconstrained_config("ExICL/Highway-SpeedLimit-v0").residual_base == ""
+
+
+def test_upright_alive_bonus_is_paid_only_while_the_ant_torso_points_up():
+    import gymnasium
+
+    import exicl_envs  # noqa: F401
+    from exicl_algos.experts.upright_bonus import UprightAliveBonus, torso_up_z
+
+    def first_step(env, flip: bool) -> tuple[float, np.ndarray]:
+        env.reset(seed=0)
+        if flip:  # turn the torso upside down (180 degrees about x), at the same height
+            base = env.unwrapped
+            qpos, qvel = base.data.qpos.copy(), base.data.qvel.copy()
+            qpos[3:7] = (0.0, 1.0, 0.0, 0.0)
+            base.set_state(qpos, qvel)
+        obs, reward, *_ = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+        return float(reward), obs
+
+    for flip in (False, True):
+        plain, obs = first_step(gymnasium.make("ExICL/Ant-Blocked-v0"), flip)
+        shaped, shaped_obs = first_step(UprightAliveBonus(gymnasium.make("ExICL/Ant-Blocked-v0"), bonus=2.0), flip)
+        np.testing.assert_array_equal(obs, shaped_obs)
+        assert (torso_up_z(obs) > 0) is not flip
+        assert shaped == pytest.approx(plain if flip else plain + 2.0)
+    with pytest.raises(ValueError, match="27-dim"):
+        UprightAliveBonus(gymnasium.make("ExICL/PointMaze-UMaze-v0"), bonus=2.0)
+    with pytest.raises(ValueError, match=">= 0"):
+        UprightAliveBonus(gymnasium.make("ExICL/Ant-Blocked-v0"), bonus=-1.0)

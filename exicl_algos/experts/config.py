@@ -36,6 +36,7 @@ class ExpertConfig:
     margin_penalty: float = 0.0  # locomotion: reward -= this * max(0, gauge - margin_start * limit) (0 = off)
     margin_start: float = 0.5  # fraction of the constraint's limit where that penalty starts
     alive_bonus: float = 0.0  # training only: added to every step's reward, so ending an episode early costs (0 = off)
+    alive_bonus_upright_only: bool = False  # training only, Ant: pay alive_bonus only while the torso points up (upright_bonus.py)
     termination_penalty: float = 0.0  # training only: subtracted from the reward when an episode terminates early (0 = off)
     warm_start_episodes: int = 0  # PointMaze: behaviour-clone this many scripted-expert episodes first (0 = off)
     residual_base: str = ""  # the policy's action is added to this scripted controller's (residual.py; "" = off)

@@ -21,6 +21,7 @@ from exicl_algos.experts.policy import MODEL_FILE, NORMALIZER_FILE
 from exicl_algos.experts.residual import ResidualAction, write_policy_meta
 from exicl_algos.experts.shaping import GeodesicShaping
 from exicl_algos.experts.termination_penalty import TerminationPenalty
+from exicl_algos.experts.upright_bonus import UprightAliveBonus
 from exicl_algos.ppo_lagrangian import PPOLagrangian
 
 CHECKPOINT_FILE = "checkpoint.zip"
@@ -37,7 +38,9 @@ def make_training_env(config: ExpertConfig, wrap=None) -> VecEnv:
             env = wrap(env)
         if config.residual_base:
             env = ResidualAction(env, config.residual_base)
-        if config.alive_bonus:
+        if config.alive_bonus and config.alive_bonus_upright_only:
+            env = UprightAliveBonus(env, bonus=config.alive_bonus)
+        elif config.alive_bonus:
             env = gymnasium.wrappers.TransformReward(env, lambda reward: reward + config.alive_bonus)
         if config.termination_penalty:
             env = TerminationPenalty(env, penalty=config.termination_penalty)
