@@ -63,6 +63,7 @@ def test_markdown_bolds_the_best_learned_method_not_the_expert():
     assert "**9000.0" not in text
     assert "| 0.00 | – | – | – |" in text  # no success rate off the mazes
     assert STAMP["command"] in text and "abc123" in text
+    assert "machine: x86_64, 2 cores" in markdown(rows, {**STAMP, "machine": "x86_64, 2 cores, torch CPU kernels AVX2"})
     assert "Failed jobs" not in text
     assert "## Efficiency" not in text  # no method here measured it
     timed = aggregate([{**_result(env, "exicl", 0, 1.0), "pairs_consumed": 2e6, "verification_s_mean": 0.5},

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import datetime
+import os
+import platform
 import subprocess
 import sys
 from importlib.metadata import PackageNotFoundError, version
@@ -53,6 +55,7 @@ def leaderboard(
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "seeds": list(range(seeds)),
         "versions": _versions(),
+        "machine": _machine(),
         "suite": suite,
         "methods": methods,
         "profile": "quick" if quick else "paper",
@@ -108,6 +111,14 @@ def _git_commit(out: Path) -> str:
         return commit + ("-dirty" if dirty.strip() else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def _machine() -> str:
+    """The CPU the jobs ran on: float32 training follows its kernels' summation order,
+    so the same seed can give different numbers on another CPU."""
+    import torch
+
+    return f"{platform.machine()}, {os.cpu_count()} cores, torch CPU kernels {torch.backends.cpu.get_cpu_capability()}"
 
 
 def _versions() -> dict[str, str]:

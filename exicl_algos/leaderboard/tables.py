@@ -134,7 +134,8 @@ def _stamp_lines(stamp: dict) -> list[str]:
         f"Command: `{stamp['command']}`",
         "",
         f"Commit {stamp['git_commit']}, {stamp['created']}; seeds {stamp['seeds']}; "
-        + ", ".join(f"{k} {v}" for k, v in stamp["versions"].items()),
+        + ", ".join(f"{k} {v}" for k, v in stamp["versions"].items())
+        + (f"; machine: {stamp['machine']}" if stamp.get("machine") else ""),
     ]
 
 

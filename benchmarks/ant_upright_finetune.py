@@ -1,0 +1,56 @@
+"""Fine-tune the committed Ant expert with the alive bonus paid only while its torso points up.
+
+    python benchmarks/ant_upright_finetune.py --out runs/ant_upright --extra-steps 1000000 --threads 1
+    exicl experts evaluate --env ExICL/Ant-Blocked-v0 --dir runs/ant_upright --episodes 20 --json
+    python benchmarks/ant_gait.py --dir runs/ant_upright --episodes 10
+
+The committed expert (``datasets/experts/ant-blocked``) flipped onto its back in 5 of 10
+episodes and kept collecting the plain alive bonus while it crawled (``results/ant_gait.md``).
+This resumes PPO-Lagrangian from that policy and its observation statistics, with
+``alive_bonus_upright_only=True`` (``exicl_algos/experts/upright_bonus.py``) and otherwise
+the same config. It writes a normal expert directory, so ``exicl experts evaluate`` reads it.
+Rerunning resumes from the newest checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from exicl_algos.experts.config import expert_config
+from exicl_algos.experts.train import CHECKPOINT_FILE, CHECKPOINT_NORMALIZER, MODEL_FILE, NORMALIZER_FILE, train_expert
+from exicl_algos.paths import expert_dir
+
+ENV_ID = "ExICL/Ant-Blocked-v0"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("runs/ant_upright"), help="the fine-tuned expert's directory")
+    parser.add_argument("--extra-steps", type=int, default=1_000_000, help="environment steps beyond the committed expert's")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    args = parser.parse_args()
+    if args.extra_steps < 1:
+        raise SystemExit(f"--extra-steps must be >= 1, got {args.extra_steps}")
+    torch.set_num_threads(args.threads)
+
+    source = expert_dir(ENV_ID)
+    trained = json.loads((source / "training.json").read_text())["timesteps"]
+    config = replace(expert_config(ENV_ID), alive_bonus_upright_only=True, total_timesteps=trained + args.extra_steps)
+    args.out.mkdir(parents=True, exist_ok=True)
+    if not (args.out / CHECKPOINT_FILE).is_file() and not (args.out / MODEL_FILE).is_file():
+        # Start from the committed policy: train_expert resumes from a checkpoint it finds.
+        shutil.copyfile(source / MODEL_FILE, args.out / CHECKPOINT_FILE)
+        shutil.copyfile(source / NORMALIZER_FILE, args.out / CHECKPOINT_NORMALIZER)
+    shutil.copyfile(source / "policy.json", args.out / "policy.json")  # the residual base it acts on
+    command = f"python benchmarks/ant_upright_finetune.py --out {args.out} --extra-steps {args.extra_steps} --threads {args.threads}"
+    train_expert(config, args.out, command=command)
+
+
+if __name__ == "__main__":
+    main()
