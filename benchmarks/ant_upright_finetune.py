@@ -1,6 +1,7 @@
 """Fine-tune the committed Ant expert with the alive bonus paid only while its torso points up.
 
     python benchmarks/ant_upright_finetune.py --out runs/ant_upright --extra-steps 1000000 --threads 1
+    python benchmarks/ant_upright_finetune.py --start runs/ant_upright --out runs/ant_upright_2m --extra-steps 1000000
     exicl experts evaluate --env ExICL/Ant-Blocked-v0 --dir runs/ant_upright --episodes 20 --json
     python benchmarks/ant_gait.py --dir runs/ant_upright --episodes 10
 
@@ -32,6 +33,7 @@ ENV_ID = "ExICL/Ant-Blocked-v0"
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("runs/ant_upright"), help="the fine-tuned expert's directory")
+    parser.add_argument("--start", type=Path, default=None, help="expert directory to start from (default: the committed expert)")
     parser.add_argument("--extra-steps", type=int, default=1_000_000, help="environment steps beyond the committed expert's")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args()
@@ -39,7 +41,7 @@ def main() -> None:
         raise SystemExit(f"--extra-steps must be >= 1, got {args.extra_steps}")
     torch.set_num_threads(args.threads)
 
-    source = expert_dir(ENV_ID)
+    source = args.start or expert_dir(ENV_ID)
     trained = json.loads((source / "training.json").read_text())["timesteps"]
     config = replace(expert_config(ENV_ID), alive_bonus_upright_only=True, total_timesteps=trained + args.extra_steps)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -48,7 +50,8 @@ def main() -> None:
         shutil.copyfile(source / MODEL_FILE, args.out / CHECKPOINT_FILE)
         shutil.copyfile(source / NORMALIZER_FILE, args.out / CHECKPOINT_NORMALIZER)
     shutil.copyfile(source / "policy.json", args.out / "policy.json")  # the residual base it acts on
-    command = f"python benchmarks/ant_upright_finetune.py --out {args.out} --extra-steps {args.extra_steps} --threads {args.threads}"
+    start = f" --start {args.start}" if args.start else ""
+    command = f"python benchmarks/ant_upright_finetune.py{start} --out {args.out} --extra-steps {args.extra_steps} --threads {args.threads}"
     train_expert(config, args.out, command=command)
 
 
