@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -34,7 +35,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("runs/ant_upright"), help="the fine-tuned expert's directory")
     parser.add_argument("--start", type=Path, default=None, help="expert directory to start from (default: the committed expert)")
-    parser.add_argument("--extra-steps", type=int, default=1_000_000, help="environment steps beyond the committed expert's")
+    parser.add_argument("--extra-steps", type=int, default=1_000_000, help="environment steps beyond the starting expert's")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args()
     if args.extra_steps < 1:
@@ -46,13 +47,11 @@ def main() -> None:
     config = replace(expert_config(ENV_ID), alive_bonus_upright_only=True, total_timesteps=trained + args.extra_steps)
     args.out.mkdir(parents=True, exist_ok=True)
     if not (args.out / CHECKPOINT_FILE).is_file() and not (args.out / MODEL_FILE).is_file():
-        # Start from the committed policy: train_expert resumes from a checkpoint it finds.
+        # Seed the run with the starting policy: train_expert resumes from a checkpoint it finds.
         shutil.copyfile(source / MODEL_FILE, args.out / CHECKPOINT_FILE)
         shutil.copyfile(source / NORMALIZER_FILE, args.out / CHECKPOINT_NORMALIZER)
     shutil.copyfile(source / "policy.json", args.out / "policy.json")  # the residual base it acts on
-    start = f" --start {args.start}" if args.start else ""
-    command = f"python benchmarks/ant_upright_finetune.py{start} --out {args.out} --extra-steps {args.extra_steps} --threads {args.threads}"
-    train_expert(config, args.out, command=command)
+    train_expert(config, args.out, command="python " + " ".join(sys.argv))
 
 
 if __name__ == "__main__":
