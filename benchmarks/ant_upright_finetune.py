@@ -2,6 +2,7 @@
 
     python benchmarks/ant_upright_finetune.py --out runs/ant_upright --extra-steps 1000000 --threads 1
     python benchmarks/ant_upright_finetune.py --start runs/ant_upright --out runs/ant_upright_2m --extra-steps 1000000
+    python benchmarks/ant_upright_finetune.py --out runs/ant_tilt --tilt-penalty 1 --forward-bonus 0.5
     exicl experts evaluate --env ExICL/Ant-Blocked-v0 --dir runs/ant_upright --episodes 20 --json
     python benchmarks/ant_gait.py --dir runs/ant_upright --episodes 10
 
@@ -9,7 +10,8 @@ The committed expert (``datasets/experts/ant-blocked``) flipped onto its back in
 episodes and kept collecting the plain alive bonus while it crawled (``results/ant_gait.md``).
 This resumes PPO-Lagrangian from that policy and its observation statistics, with
 ``alive_bonus_upright_only=True`` (``exicl_algos/experts/upright_bonus.py``) and otherwise
-the same config. It writes a normal expert directory, so ``exicl experts evaluate`` reads it.
+the same config; ``--tilt-penalty`` and ``--forward-bonus`` add the other posture and
+speed shaping (``tilt_penalty.py``, ``forward_bonus.py``). It writes a normal expert directory, so ``exicl experts evaluate`` reads it.
 Rerunning resumes from the newest checkpoint.
 """
 
@@ -36,15 +38,25 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/ant_upright"), help="the fine-tuned expert's directory")
     parser.add_argument("--start", type=Path, default=None, help="expert directory to start from (default: the committed expert)")
     parser.add_argument("--extra-steps", type=int, default=1_000_000, help="environment steps beyond the starting expert's")
+    parser.add_argument("--tilt-penalty", type=float, default=0.0, help="also: reward -= this * (1 - torso up z) every step (tilt_penalty.py)")
+    parser.add_argument("--forward-bonus", type=float, default=0.0, help="also: reward += this * x velocity every step (forward_bonus.py)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args()
     if args.extra_steps < 1:
         raise SystemExit(f"--extra-steps must be >= 1, got {args.extra_steps}")
+    if args.tilt_penalty < 0 or args.forward_bonus < 0:
+        raise SystemExit(f"--tilt-penalty and --forward-bonus must be >= 0, got {args.tilt_penalty} and {args.forward_bonus}")
     torch.set_num_threads(args.threads)
 
     source = args.start or expert_dir(ENV_ID)
     trained = json.loads((source / "training.json").read_text())["timesteps"]
-    config = replace(expert_config(ENV_ID), alive_bonus_upright_only=True, total_timesteps=trained + args.extra_steps)
+    config = replace(
+        expert_config(ENV_ID),
+        alive_bonus_upright_only=True,
+        tilt_penalty=args.tilt_penalty,
+        forward_bonus=args.forward_bonus,
+        total_timesteps=trained + args.extra_steps,
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     if not (args.out / CHECKPOINT_FILE).is_file() and not (args.out / MODEL_FILE).is_file():
         # Seed the run with the starting policy: train_expert resumes from a checkpoint it finds.

@@ -85,10 +85,21 @@ def read_run(run_dir: Path) -> dict:
     return run
 
 
-def evaluate_run_dir(run_dir: Path, episodes: int, seed: int, progress: bool = False) -> dict:
-    """Score any finished run with its own method's evaluation."""
+def evaluate_run_dir(
+    run_dir: Path, episodes: int, seed: int, progress: bool = False, member: str | int | None = None
+) -> dict:
+    """Score any finished run with its own method's evaluation.
+
+    ``member``: ExICL only, the feasible-set member its planner follows (an index or a
+    ``FeasibleSet.select`` rule; None: the paper's ``"largest_delta"``).
+    """
     method = get_method(read_run(run_dir)["method"])
-    result = method.evaluate_fn()(Path(run_dir), episodes, seed, progress)
+    if member is None:
+        result = method.evaluate_fn()(Path(run_dir), episodes, seed, progress)
+    elif method.name == "exicl":
+        result = method.evaluate_fn()(Path(run_dir), episodes, seed, progress, select=member)
+    else:
+        raise ValueError(f"{run_dir} is a {method.name} run: choosing a constraint member applies to ExICL runs only")
     missing = [k for k in RESULT_KEYS if k not in result]
     if missing:
         raise RuntimeError(f"{method.name} evaluation is missing keys {missing}")

@@ -107,6 +107,21 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     assert 0.0 <= result["iou_mean"] <= 1.0
     assert result["pairs_consumed"] > 0
     assert result["verification_s_mean"] > 0  # efficiency: wall-clock per verification
+    # The planner can follow another member: by rule, by index, and from the CLI, with
+    # bad choices named before any episode runs.
+    from typer.testing import CliRunner
+
+    from exicl_algos.cli import app
+    from exicl_algos.methods import evaluate_run_dir
+
+    assert result["selected_member"] == 1  # largest delta, the paper's choice
+    assert evaluate_run_dir(out, episodes=1, seed=0, member="smallest_delta")["selected_member"] == 0
+    assert evaluate_run_dir(out, episodes=1, seed=0, member=0)["selected_member"] == 0
+    runner = CliRunner()
+    unknown = runner.invoke(app, ["evaluate", "--run", str(out), "--episodes", "1", "--member", "best"])
+    assert unknown.exit_code != 0 and "unknown member 'best'" in unknown.output
+    out_of_range = runner.invoke(app, ["evaluate", "--run", str(out), "--episodes", "1", "--member", "7"])
+    assert out_of_range.exit_code != 0 and "out of range" in out_of_range.output
     # The Fig. 4 exploration baselines, judged by the same verifier, and the scatter's data.
     from exicl_algos.exicl.set_analysis import run_exploration_baselines, trajectory_costs_by_member
 

@@ -317,3 +317,46 @@ def test_upright_alive_bonus_is_paid_only_while_the_ant_torso_points_up():
         UprightAliveBonus(gymnasium.make("ExICL/PointMaze-UMaze-v0"), bonus=2.0)
     with pytest.raises(ValueError, match=">= 0"):
         UprightAliveBonus(gymnasium.make("ExICL/Ant-Blocked-v0"), bonus=-1.0)
+
+
+def test_tilt_penalty_grows_with_the_ant_torso_tilt_and_forward_bonus_pays_x_velocity():
+    import gymnasium
+
+    import exicl_envs  # noqa: F401
+    from exicl_algos.experts.forward_bonus import ForwardBonus
+    from exicl_algos.experts.tilt_penalty import TiltPenalty
+    from exicl_algos.experts.upright_bonus import torso_up_z
+
+    def first_step(env, quaternion):
+        env.reset(seed=0)
+        base = env.unwrapped
+        qpos, qvel = base.data.qpos.copy(), base.data.qvel.copy()
+        qpos[3:7] = quaternion
+        qvel[0] = 1.5  # a forward push, so x velocity is clearly non-zero
+        base.set_state(qpos, qvel)
+        obs, reward, _, _, info = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+        return float(reward), obs, info
+
+    upright, side, back = (1.0, 0.0, 0.0, 0.0), (np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0), (0.0, 1.0, 0.0, 0.0)
+    penalties = []
+    for quaternion in (upright, side, back):
+        plain, obs, info = first_step(gymnasium.make("ExICL/Ant-Blocked-v0"), quaternion)
+        tilted, tilted_obs, _ = first_step(TiltPenalty(gymnasium.make("ExICL/Ant-Blocked-v0"), weight=1.0), quaternion)
+        np.testing.assert_array_equal(obs, tilted_obs)
+        assert tilted == pytest.approx(plain - (1.0 - torso_up_z(obs)))
+        penalties.append(plain - tilted)
+        fast, _, _ = first_step(ForwardBonus(gymnasium.make("ExICL/Ant-Blocked-v0"), weight=0.5), quaternion)
+        assert fast == pytest.approx(plain + 0.5 * info["x_velocity"])
+        assert info["x_velocity"] > 0.5
+    assert penalties[0] < 0.05 < penalties[1] < penalties[2]  # upright ~0, on its side ~1, on its back ~2
+    assert penalties[2] > 1.9
+    with pytest.raises(ValueError, match="27-dim"):
+        TiltPenalty(gymnasium.make("ExICL/PointMaze-UMaze-v0"), weight=1.0)
+    with pytest.raises(ValueError, match=">= 0"):
+        TiltPenalty(gymnasium.make("ExICL/Ant-Blocked-v0"), weight=-1.0)
+    with pytest.raises(ValueError, match=">= 0"):
+        ForwardBonus(gymnasium.make("ExICL/Ant-Blocked-v0"), weight=-0.5)
+    maze = ForwardBonus(gymnasium.make("ExICL/PointMaze-UMaze-v0"), weight=0.5)
+    maze.reset(seed=0)
+    with pytest.raises(KeyError, match="x_velocity"):
+        maze.step(np.zeros(2, dtype=np.float32))

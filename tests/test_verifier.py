@@ -182,8 +182,11 @@ def test_exploration_finds_feasible_constraints_that_round_trip(toy, tmp_path):
         for a, b in zip(found.models, loaded.models):
             assert torch.equal(a.cost(x, steps), b.cost(x, steps))
     assert loaded.select("sparsest")[0].sparsity == min(m.sparsity for m in loaded.members)
+    assert loaded.select("smallest_delta")[0].delta == 0.0
     with pytest.raises(ValueError, match="unknown selection"):
         loaded.select("best")
+    with pytest.raises(ValueError, match="out of range: the set has 2 members"):
+        loaded.select(2)
 
 
 def test_exploration_baselines_go_through_the_same_verifier(toy):

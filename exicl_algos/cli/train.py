@@ -48,17 +48,29 @@ def evaluate(
     episodes: int = typer.Option(100, min=1, help="evaluation episodes"),
     seed: int = typer.Option(0, help="first episode seed"),
     as_json: bool = typer.Option(False, "--json", help="print JSON"),
+    member: str = typer.Option(
+        None,
+        help="ExICL: the constraint the planner follows, an index or largest_delta (the paper's, default), "
+        "smallest_delta, sparsest, most_conservative",
+    ),
 ) -> None:
     """Score a trained run: reward, cost, feasible reward, violation/success rates, set size, AUC."""
     import torch
 
+    from exicl_algos.exicl.feasible_set import parse_selection
     from exicl_algos.methods import evaluate_run_dir
 
+    try:
+        selection = None if member is None else parse_selection(member)
+    except ValueError as err:
+        raise typer.BadParameter(str(err), param_hint="--member") from None
     torch.set_num_threads(2)
     try:
-        result = evaluate_run_dir(run, episodes, seed, progress=not as_json)
+        result = evaluate_run_dir(run, episodes, seed, progress=not as_json, member=selection)
     except FileNotFoundError as err:
         raise typer.BadParameter(str(err), param_hint="--run") from None
+    except ValueError as err:
+        raise typer.BadParameter(str(err), param_hint="--member" if member is not None else "--run") from None
     if as_json:
         typer.echo(json.dumps(result, indent=2))
     else:

@@ -13,6 +13,17 @@ import torch
 from exicl_algos.exicl.cost_model import CostModel
 
 INDEX_FILE = "index.json"
+SELECTION_RULES = ("largest_delta", "smallest_delta", "sparsest", "most_conservative")  # FeasibleSet.select(by=...)
+
+
+def parse_selection(text: str) -> str | int:
+    """A member choice as typed on a command line: a digit string is an index, anything else a rule name."""
+    text = text.strip()
+    if text.isdigit():
+        return int(text)
+    if text not in SELECTION_RULES:
+        raise ValueError(f"unknown member {text!r}: an index, or one of {', '.join(SELECTION_RULES)}")
+    return text
 
 
 @dataclass
@@ -58,23 +69,29 @@ class FeasibleSet:
         """Pick one accepted constraint.
 
         ``by``: an index; ``"largest_delta"`` (the paper's choice for evaluation:
-        the last one found under the largest delta); ``"sparsest"`` (lowest mean
-        1 - phi); ``"most_conservative"`` (highest mean 1 - phi).
+        the last one found under the largest delta); ``"smallest_delta"`` (the first
+        one found under the smallest delta, i.e. without the diversity term when
+        delta = 0); ``"sparsest"`` (lowest mean 1 - phi); ``"most_conservative"``
+        (highest mean 1 - phi).
         """
         if isinstance(by, int):
+            if not 0 <= by < len(self.members):
+                raise ValueError(f"member index {by} is out of range: the set has {len(self.members)} members")
             return self.members[by], self.models[by]
         candidates = [i for i in self.feasible()]
         if not candidates:
             raise ValueError("the set has no accepted constraint")
         if by == "largest_delta":
             best = max(candidates, key=lambda i: (self.members[i].delta, self.members[i].round))
+        elif by == "smallest_delta":
+            best = min(candidates, key=lambda i: (self.members[i].delta, self.members[i].round))
         elif by in ("sparsest", "most_conservative"):
             if any(self.members[i].sparsity is None for i in candidates):
                 raise ValueError(f"select(by={by!r}) needs every member's sparsity")
             sign = 1 if by == "sparsest" else -1
             best = min(candidates, key=lambda i: sign * self.members[i].sparsity)
         else:
-            raise ValueError(f"unknown selection {by!r}: an index, 'largest_delta', 'sparsest' or 'most_conservative'")
+            raise ValueError(f"unknown selection {by!r}: an index, or one of {', '.join(SELECTION_RULES)}")
         return self.members[best], self.models[best]
 
     def save(self, directory: Path, model_kwargs: dict) -> None:

@@ -37,6 +37,8 @@ class ExpertConfig:
     margin_start: float = 0.5  # fraction of the constraint's limit where that penalty starts
     alive_bonus: float = 0.0  # training only: added to every step's reward, so ending an episode early costs (0 = off)
     alive_bonus_upright_only: bool = False  # training only, Ant: pay alive_bonus only while the torso points up (upright_bonus.py)
+    tilt_penalty: float = 0.0  # training only, Ant: reward -= this * (1 - torso up-axis z) every step (tilt_penalty.py; 0 = off)
+    forward_bonus: float = 0.0  # training only, locomotion: reward += this * x velocity every step (forward_bonus.py; 0 = off)
     termination_penalty: float = 0.0  # training only: subtracted from the reward when an episode terminates early (0 = off)
     warm_start_episodes: int = 0  # PointMaze: behaviour-clone this many scripted-expert episodes first (0 = off)
     residual_base: str = ""  # the policy's action is added to this scripted controller's (residual.py; "" = off)

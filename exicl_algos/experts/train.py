@@ -16,11 +16,13 @@ from tqdm import tqdm
 import exicl_envs  # noqa: F401  (registers the ids)
 from exicl_algos.atomic import write_json
 from exicl_algos.experts.config import ExpertConfig
+from exicl_algos.experts.forward_bonus import ForwardBonus
 from exicl_algos.experts.margin_penalty import MarginPenalty
 from exicl_algos.experts.policy import MODEL_FILE, NORMALIZER_FILE
 from exicl_algos.experts.residual import ResidualAction, write_policy_meta
 from exicl_algos.experts.shaping import GeodesicShaping
 from exicl_algos.experts.termination_penalty import TerminationPenalty
+from exicl_algos.experts.tilt_penalty import TiltPenalty
 from exicl_algos.experts.upright_bonus import UprightAliveBonus
 from exicl_algos.ppo_lagrangian import PPOLagrangian
 
@@ -42,6 +44,10 @@ def make_training_env(config: ExpertConfig, wrap=None) -> VecEnv:
             env = UprightAliveBonus(env, bonus=config.alive_bonus)
         elif config.alive_bonus:
             env = gymnasium.wrappers.TransformReward(env, lambda reward: reward + config.alive_bonus)
+        if config.tilt_penalty:
+            env = TiltPenalty(env, weight=config.tilt_penalty)
+        if config.forward_bonus:
+            env = ForwardBonus(env, weight=config.forward_bonus)
         if config.termination_penalty:
             env = TerminationPenalty(env, penalty=config.termination_penalty)
         if config.margin_penalty:
