@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import gymnasium
 
-from exicl_algos.experts.upright_bonus import torso_up_z
+from exicl_algos.experts.upright_bonus import require_ant_observation, torso_up_z
 
 
 class TiltPenalty(gymnasium.Wrapper):
@@ -23,9 +23,7 @@ class TiltPenalty(gymnasium.Wrapper):
         super().__init__(env)
         if weight < 0:
             raise ValueError(f"tilt penalty weight must be >= 0, got {weight}")
-        shape = env.observation_space.shape
-        if shape != (27,):
-            raise ValueError(f"TiltPenalty reads the Ant's 27-dim observation, got observation shape {shape}")
+        require_ant_observation(env, "TiltPenalty")
         self.weight = weight
 
     def step(self, action):

@@ -20,6 +20,13 @@ import numpy as np
 TORSO_QUATERNION = slice(1, 5)
 
 
+def require_ant_observation(env: gymnasium.Env, reader: str) -> None:
+    """ValueError unless ``env`` has the Ant's 27-dim observation (``reader`` names who needs it)."""
+    shape = env.observation_space.shape
+    if shape != (27,):
+        raise ValueError(f"{reader} reads the Ant's 27-dim observation, got observation shape {shape}")
+
+
 def torso_up_z(obs: np.ndarray) -> float:
     """z component of the Ant torso's up axis in the world frame: 1 upright, -1 on its back."""
     _, x, y, _ = np.asarray(obs, dtype=np.float64)[TORSO_QUATERNION]
@@ -33,9 +40,7 @@ class UprightAliveBonus(gymnasium.Wrapper):
         super().__init__(env)
         if bonus < 0:
             raise ValueError(f"alive bonus must be >= 0, got {bonus}")
-        shape = env.observation_space.shape
-        if shape != (27,):
-            raise ValueError(f"UprightAliveBonus reads the Ant's 27-dim observation, got observation shape {shape}")
+        require_ant_observation(env, "UprightAliveBonus")
         self.bonus = bonus
 
     def step(self, action):
