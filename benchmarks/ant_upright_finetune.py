@@ -3,6 +3,7 @@
     python benchmarks/ant_upright_finetune.py --out runs/ant_upright --extra-steps 1000000 --threads 1
     python benchmarks/ant_upright_finetune.py --start runs/ant_upright --out runs/ant_upright_2m --extra-steps 1000000
     python benchmarks/ant_upright_finetune.py --out runs/ant_tilt --tilt-penalty 1 --forward-bonus 0.5
+    python benchmarks/ant_upright_finetune.py --out runs/ant_splay --base ant-ankle-splay
     exicl experts evaluate --env ExICL/Ant-Blocked-v0 --dir runs/ant_upright --episodes 20 --json
     python benchmarks/ant_gait.py --dir runs/ant_upright --episodes 10
 
@@ -11,7 +12,8 @@ episodes and kept collecting the plain alive bonus while it crawled (``results/a
 This resumes PPO-Lagrangian from that policy and its observation statistics, with
 ``alive_bonus_upright_only=True`` (``exicl_algos/experts/upright_bonus.py``) and otherwise
 the same config; ``--tilt-penalty`` and ``--forward-bonus`` add the other posture and
-speed shaping (``tilt_penalty.py``, ``forward_bonus.py``). It writes a normal expert directory, so ``exicl experts evaluate`` reads it.
+speed shaping (``tilt_penalty.py``, ``forward_bonus.py``), and ``--base`` trains the
+residual on another base controller than the starting expert's (``residual.py``). It writes a normal expert directory, so ``exicl experts evaluate`` reads it.
 Rerunning resumes from the newest checkpoint.
 """
 
@@ -27,6 +29,7 @@ from pathlib import Path
 import torch
 
 from exicl_algos.experts.config import expert_config
+from exicl_algos.experts.residual import BASE_CONTROLLERS, read_residual_base, write_policy_meta
 from exicl_algos.experts.train import CHECKPOINT_FILE, CHECKPOINT_NORMALIZER, MODEL_FILE, NORMALIZER_FILE, train_expert
 from exicl_algos.paths import expert_dir
 
@@ -40,6 +43,7 @@ def main() -> None:
     parser.add_argument("--extra-steps", type=int, default=1_000_000, help="environment steps beyond the starting expert's")
     parser.add_argument("--tilt-penalty", type=float, default=0.0, help="also: reward -= this * (1 - torso up z) every step (tilt_penalty.py)")
     parser.add_argument("--forward-bonus", type=float, default=0.0, help="also: reward += this * x velocity every step (forward_bonus.py)")
+    parser.add_argument("--base", default=None, help="residual base to train on (default: the starting expert's; residual.py)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args()
     if args.extra_steps < 1:
@@ -50,8 +54,12 @@ def main() -> None:
 
     source = args.start or expert_dir(ENV_ID)
     trained = json.loads((source / "training.json").read_text())["timesteps"]
+    base = args.base or read_residual_base(source)
+    if base not in BASE_CONTROLLERS:
+        raise SystemExit(f"unknown residual base {base!r}; choose one of {', '.join(BASE_CONTROLLERS)}")
     config = replace(
         expert_config(ENV_ID),
+        residual_base=base,
         alive_bonus_upright_only=True,
         tilt_penalty=args.tilt_penalty,
         forward_bonus=args.forward_bonus,
@@ -62,7 +70,7 @@ def main() -> None:
         # Seed the run with the starting policy: train_expert resumes from a checkpoint it finds.
         shutil.copyfile(source / MODEL_FILE, args.out / CHECKPOINT_FILE)
         shutil.copyfile(source / NORMALIZER_FILE, args.out / CHECKPOINT_NORMALIZER)
-    shutil.copyfile(source / "policy.json", args.out / "policy.json")  # the residual base it acts on
+    write_policy_meta(args.out, base)  # the residual base it acts on
     train_expert(config, args.out, command="python " + " ".join(sys.argv))
 
 

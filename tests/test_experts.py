@@ -360,3 +360,31 @@ def test_tilt_penalty_grows_with_the_ant_torso_tilt_and_forward_bonus_pays_x_vel
     maze.reset(seed=0)
     with pytest.raises(KeyError, match="x_velocity"):
         maze.step(np.zeros(2, dtype=np.float32))
+
+
+def test_ankle_splay_hold_parks_the_ankles_at_their_outer_limits_after_a_short_transient():
+    import gymnasium
+
+    import exicl_envs  # noqa: F401
+    from exicl_algos.experts.residual import AnkleSplayHold, ResidualAction
+
+    ankle_angles, ankle_speeds = list((6, 8, 10, 12)), list(AnkleSplayHold.ANKLE_VELOCITY_OBS)
+    ends, costs = {}, {}
+    for base in ("ant-ankle-damper", "ant-ankle-splay"):
+        env = ResidualAction(gymnasium.make("ExICL/Ant-Blocked-v0"), base)
+        obs, _ = env.reset(seed=0)
+        costs[base] = []
+        for _ in range(40):
+            obs, _, terminated, _, info = env.step(np.zeros(8, dtype=np.float32))
+            costs[base].append(info["cost"])
+            assert not terminated
+        ends[base] = obs
+    splayed = ends["ant-ankle-splay"]
+    # Every ankle sits at |angle| = 0.52 rad (its outer limit) and no longer moves ...
+    np.testing.assert_allclose(np.abs(splayed[ankle_angles]), 0.52, atol=0.02)
+    assert np.abs(splayed[ankle_speeds]).sum() < 0.01
+    # ... where the damper alone leaves them near their start (|angle| ~ 0.8).
+    assert np.all(np.abs(ends["ant-ankle-damper"][ankle_angles]) > 0.65)
+    # The push pays its cost in the first steps only; the damper pays none.
+    assert sum(costs["ant-ankle-damper"]) == 0.0
+    assert 0 < sum(costs["ant-ankle-splay"][:10]) and sum(costs["ant-ankle-splay"][10:]) == 0.0

@@ -56,9 +56,36 @@ class AnkleDamper:
         return action
 
 
+class AnkleSplayHold(AnkleDamper):
+    """Ant: the ankle damper plus a constant push of each ankle toward its outer joint limit.
+
+    Ant-v5's ankles range over |angle| in [0.52, 1.22] rad; 0.52 is the leg stretched out.
+    Under the plain damper the ankles drift during an episode, and the committed expert
+    flipped in the episodes where two diagonal ankles drifted to 1.22 while the other two
+    stayed at 0.52 (``results/ant_gait.md``). Pushed against their outer limits the ankles
+    stay there at zero speed, so the stance stays symmetric and costs nothing; the push
+    moves them there in the first ~5 steps of an episode, which is where this base's
+    cost falls. Swapped under the damper-trained expert, with no retraining, a push of
+    0.1 ended the flips (0 of 10 episodes against 5) at a cost of 6 per episode.
+    """
+
+    TOWARD_OUTER_LIMIT = (-1.0, 1.0, 1.0, -1.0)  # ankle_1..4: ankles 1 and 4 range over [0.52, 1.22], 2 and 3 over [-1.22, -0.52]
+
+    def __init__(self, gain: float = 0.05, push: float = 0.1) -> None:
+        super().__init__(gain)
+        self.push = push
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        action = super().__call__(obs)
+        ankles = list(self.ANKLE_ACTUATORS)
+        action[ankles] = np.clip(action[ankles] + self.push * np.asarray(self.TOWARD_OUTER_LIMIT), -1.0, 1.0)
+        return action
+
+
 BASE_CONTROLLERS = {
     "highway-lane-keeper": _highway_lane_keeper,
     "ant-ankle-damper": AnkleDamper,
+    "ant-ankle-splay": AnkleSplayHold,
 }
 
 
