@@ -34,7 +34,9 @@ class ExpertPolicy:
     ``exicl_algos.experts.residual``) acts ``clip(base(obs) + policy mean)``.
     """
 
-    def __init__(self, directory: str | Path) -> None:
+    def __init__(self, directory: str | Path, base: str | None = None) -> None:
+        """``base``: act on this residual base instead of the recorded one (a probe of the
+        policy under another controller; None: the one in ``policy.json``)."""
         directory = Path(directory)
         model_path = directory / MODEL_FILE
         if not model_path.is_file():
@@ -57,7 +59,10 @@ class ExpertPolicy:
         # The mean action of SB3's MlpPolicy: flatten, the actor MLP, then the action head.
         self._actor = copy.deepcopy(torch.nn.Sequential(policy.mlp_extractor.policy_net, policy.action_net)).double()
         self._low, self._high = space.low.astype(np.float64), space.high.astype(np.float64)
-        base = read_residual_base(directory)
+        recorded = read_residual_base(directory)
+        if base is not None and not recorded:
+            raise ValueError(f"{directory} holds a plain expert, not a residual one: it has no base to replace")
+        base = base or recorded
         self._base = base_controller(base) if base else None
 
     def normalise(self, obs: np.ndarray) -> np.ndarray:
