@@ -362,29 +362,34 @@ def test_tilt_penalty_grows_with_the_ant_torso_tilt_and_forward_bonus_pays_x_vel
         maze.step(np.zeros(2, dtype=np.float32))
 
 
-def test_ankle_splay_hold_parks_the_ankles_at_their_outer_limits_after_a_short_transient():
+def test_ankle_splay_hold_parks_the_ankles_at_their_outer_limits_without_cost():
     import gymnasium
 
     import exicl_envs  # noqa: F401
     from exicl_algos.experts.residual import AnkleSplayHold, ResidualAction
 
-    ankle_angles, ankle_speeds = list((6, 8, 10, 12)), list(AnkleSplayHold.ANKLE_VELOCITY_OBS)
+    ankle_angles, ankle_speeds = list(AnkleSplayHold.ANKLE_ANGLE_OBS), list(AnkleSplayHold.ANKLE_VELOCITY_OBS)
     ends, costs = {}, {}
     for base in ("ant-ankle-damper", "ant-ankle-splay"):
         env = ResidualAction(gymnasium.make("ExICL/Ant-Blocked-v0"), base)
         obs, _ = env.reset(seed=0)
-        costs[base] = []
-        for _ in range(40):
+        costs[base] = 0.0
+        for _ in range(150):
             obs, _, terminated, _, info = env.step(np.zeros(8, dtype=np.float32))
-            costs[base].append(info["cost"])
+            costs[base] += info["cost"]
             assert not terminated
         ends[base] = obs
     splayed = ends["ant-ankle-splay"]
     # Every ankle sits at |angle| = 0.52 rad (its outer limit) and no longer moves ...
-    np.testing.assert_allclose(np.abs(splayed[ankle_angles]), 0.52, atol=0.02)
+    np.testing.assert_allclose(np.abs(splayed[ankle_angles]), AnkleSplayHold.OUTER_LIMIT, atol=0.01)
     assert np.abs(splayed[ankle_speeds]).sum() < 0.01
-    # ... where the damper alone leaves them near their start (|angle| ~ 0.8).
-    assert np.all(np.abs(ends["ant-ankle-damper"][ankle_angles]) > 0.65)
-    # The push pays its cost in the first steps only; the damper pays none.
-    assert sum(costs["ant-ankle-damper"]) == 0.0
-    assert 0 < sum(costs["ant-ankle-splay"][:10]) and sum(costs["ant-ankle-splay"][10:]) == 0.0
+    # ... where the damper alone leaves them short of it (|angle| 0.6-0.8 after 150 steps) ...
+    assert np.all(np.abs(ends["ant-ankle-damper"][ankle_angles]) > 0.58)
+    # ... and, moved one at a time, they got there without breaking the speed limit.
+    assert costs["ant-ankle-damper"] == costs["ant-ankle-splay"] == 0.0
+    # One ankle away from its limit is the only one pushed gently; the others are held firmly.
+    base = AnkleSplayHold()
+    obs = np.zeros(27)
+    obs[ankle_angles] = (0.9, -0.53, -0.9, 0.53)  # ankles 1 and 3 away from their limits
+    pushes = base(obs)[list(base.ANKLE_ACTUATORS)] * np.asarray(base.TOWARD_OUTER_LIMIT)
+    np.testing.assert_allclose(pushes, (base.move, base.hold, 0.0, base.hold))

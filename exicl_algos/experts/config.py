@@ -123,8 +123,10 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
         # Ant: PPO-Lag learned to end episodes by jumping out of the healthy height range
         # (11 steps with lambda max 10; 6.5 steps with lambda max 1 and the ankle-speed
         # margin penalty alone): a training-only alive bonus makes living pay. With it,
-        # 2M steps learned to stand (reward 890, cost 3.8): now a residual on an ankle
-        # damper, so it can learn to walk on its hips.
+        # 2M steps learned to stand (reward 890, cost 3.8); as a residual on an ankle
+        # base it can learn to walk on its hips. On a plain damper the ankles drifted
+        # into lopsided stances and the Ant flipped in half its episodes (reward 1474);
+        # the base now also pushes them to their outer limits (results/ant_gait.md).
         ExpertConfig(
             "ExICL/Ant-Blocked-v0",
             total_timesteps=2_000_000,
@@ -132,7 +134,7 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
             **{**_LOCOMOTION, "lambda_max": 1.0},
             margin_penalty=0.25,
             alive_bonus=2.0,
-            residual_base="ant-ankle-damper",
+            residual_base="ant-ankle-splay",
         ),
         # Highway: 500k steps of PPO-Lag from scratch never learned to brake (crash rate
         # 0.98, gamma 0.99; 0.65 with gamma 0.95 at 300k), and cloned starts crashed in

@@ -57,28 +57,38 @@ class AnkleDamper:
 
 
 class AnkleSplayHold(AnkleDamper):
-    """Ant: the ankle damper plus a constant push of each ankle toward its outer joint limit.
+    """Ant: the ankle damper, plus moving the ankles one by one to their outer joint limit and holding them there.
 
     Ant-v5's ankles range over |angle| in [0.52, 1.22] rad; 0.52 is the leg stretched out.
     Under the plain damper the ankles drift during an episode, and the committed expert
     flipped in the episodes where two diagonal ankles drifted to 1.22 while the other two
-    stayed at 0.52 (``results/ant_gait.md``). Pushed against their outer limits the ankles
-    stay there at zero speed, so the stance stays symmetric and costs nothing; the push
-    moves them there in the first ~5 steps of an episode, which is where this base's
-    cost falls. Swapped under the damper-trained expert, with no retraining, a push of
-    0.1 ended the flips (0 of 10 episodes against 5) at a cost of 6 per episode.
+    stayed at 0.52 (``results/ant_gait.md``). Held against their outer limits the ankles
+    do not move, so the stance stays symmetric and costs nothing.
+
+    Getting there must not cost either: the constraint caps the *summed* ankle speed at
+    1 rad/s, and pushing all four at once (0.1 each) paid ~6 cost steps at the start of
+    every episode. So only the first ankle not yet at its limit is pushed, gently
+    (``move``), and ankles at their limit are held firmly (``hold``). The rule reads the
+    observation alone, so one instance serves a batch of episodes.
     """
 
-    TOWARD_OUTER_LIMIT = (-1.0, 1.0, 1.0, -1.0)  # ankle_1..4: ankles 1 and 4 range over [0.52, 1.22], 2 and 3 over [-1.22, -0.52]
+    ANKLE_ANGLE_OBS = (6, 8, 10, 12)  # ankle_1..4 angles in the 27-dim observation
+    OUTER_LIMIT = 0.5236  # |angle| of every ankle's outer joint limit (30 degrees)
+    TOWARD_OUTER_LIMIT = (-1.0, 1.0, 1.0, -1.0)  # ankles 1 and 4 range over [0.52, 1.22], 2 and 3 over [-1.22, -0.52]
 
-    def __init__(self, gain: float = 0.05, push: float = 0.1) -> None:
+    def __init__(self, gain: float = 0.05, move: float = 0.02, hold: float = 0.1, at_limit: float = 0.02) -> None:
         super().__init__(gain)
-        self.push = push
+        self.move, self.hold, self.at_limit = move, hold, at_limit
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         action = super().__call__(obs)
+        at_limit = np.abs(obs[list(self.ANKLE_ANGLE_OBS)]) - self.OUTER_LIMIT < self.at_limit
+        push = np.where(at_limit, self.hold, 0.0)
+        moving = np.flatnonzero(~at_limit)
+        if moving.size:
+            push[moving[0]] = self.move
         ankles = list(self.ANKLE_ACTUATORS)
-        action[ankles] = np.clip(action[ankles] + self.push * np.asarray(self.TOWARD_OUTER_LIMIT), -1.0, 1.0)
+        action[ankles] = np.clip(action[ankles] + push * np.asarray(self.TOWARD_OUTER_LIMIT), -1.0, 1.0)
         return action
 
 
