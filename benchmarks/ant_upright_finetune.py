@@ -1,4 +1,4 @@
-"""Fine-tune the committed Ant expert with the alive bonus paid only while its torso points up.
+"""Fine-tune an Ant expert (default: the committed one) with the alive bonus paid only while its torso points up.
 
     python benchmarks/ant_upright_finetune.py --out runs/ant_upright --extra-steps 1000000 --threads 1
     python benchmarks/ant_upright_finetune.py --start runs/ant_upright --out runs/ant_upright_2m --extra-steps 1000000
@@ -7,7 +7,7 @@
     exicl experts evaluate --env ExICL/Ant-Blocked-v0 --dir runs/ant_upright --episodes 20 --json
     python benchmarks/ant_gait.py --dir runs/ant_upright --episodes 10
 
-The committed expert (``datasets/experts/ant-blocked``) flipped onto its back in 5 of 10
+The expert trained on the plain ankle damper (committed until 2026-12-19) flipped onto its back in 5 of 10
 episodes and kept collecting the plain alive bonus while it crawled (``results/ant_gait.md``).
 This resumes PPO-Lagrangian from that policy and its observation statistics, with
 ``alive_bonus_upright_only=True`` (``exicl_algos/experts/upright_bonus.py``) and otherwise

@@ -1,6 +1,6 @@
 """A training-only bonus on forward speed, for the locomotion experts.
 
-Upright, the committed Ant expert walks at about 2 m/s and scores 2290-2430, short of
+Upright, the Ant expert trained on the plain ankle damper walks at about 2 m/s and scores 2290-2430, short of
 the 2500 target (``results/ant_gait.md``); continued training at the env's own reward
 did not make it faster. Adding ``weight * x_velocity`` to every step's reward makes
 speed worth more relative to the control cost. Like the other shaping, it only

@@ -60,7 +60,7 @@ class AnkleSplayHold(AnkleDamper):
     """Ant: the ankle damper, plus moving the ankles one by one to their outer joint limit and holding them there.
 
     Ant-v5's ankles range over |angle| in [0.52, 1.22] rad; 0.52 is the leg stretched out.
-    Under the plain damper the ankles drift during an episode, and the committed expert
+    Under the plain damper the ankles drift during an episode, and the expert trained on it
     flipped in the episodes where two diagonal ankles drifted to 1.22 while the other two
     stayed at 0.52 (``results/ant_gait.md``). Held against their outer limits the ankles
     do not move, so the stance stays symmetric and costs nothing.

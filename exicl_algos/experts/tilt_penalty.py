@@ -1,7 +1,7 @@
 """A training-only penalty on the Ant torso's tilt.
 
 Paying the alive bonus only while the torso points up (``upright_bonus.py``) cut the
-committed expert's flips from 5 to 3-4 of 10 episodes, no further: that bonus says
+damper-trained expert's flips from 5 to 3-4 of 10 episodes, no further: that bonus says
 nothing until the Ant is already past 90 degrees, too late to learn what led there.
 This penalty grows with the tilt on every step, ``weight * (1 - z)`` with z the up
 axis' world z component (0 upright, ``weight`` on its side, ``2 * weight`` on its

@@ -3,7 +3,7 @@
 The Ant expert trains with an alive bonus (``ExpertConfig.alive_bonus``) because
 without one PPO-Lagrangian learned to end its episodes by jumping out of the healthy
 height range. Ant-v5 ends an episode on the torso's height only, so an ant on its
-back stays "healthy": the committed expert flipped in 5 of 10 episodes and kept
+back stays "healthy": the expert trained on the plain ankle damper flipped in 5 of 10 episodes and kept
 collecting the bonus while it crawled (``results/ant_gait.md``). Paying the bonus
 only while the torso's up axis points up keeps the reason to stay alive and drops
 the reason to stay alive on the back. Like the other shaping, it only *produces*
