@@ -39,6 +39,7 @@ import exicl_envs  # noqa: F401  (registers the ids)
 from exicl_algos.atomic import write_text
 from exicl_algos.data import load_offline_data
 from exicl_algos.exicl.diffusion import make_windows
+from exicl_algos.exicl.feasible_set import parse_selection
 from exicl_algos.exicl.planner import DiffusionPlanner, planner_costs
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run
 from exicl_algos.exicl.verifier import generate_plans
@@ -163,7 +164,7 @@ def main() -> None:
     if get_entry(config.env_id).suite != "pointmaze":
         raise SystemExit(f"{config.env_id}: the diagnosis needs a PointMaze run (it attributes cost to maze cells)")
     layout = MAZES[get_entry(config.env_id).kwargs["maze"]]
-    member, cost = found.select(int(args.member) if args.member.isdigit() else args.member)
+    member, cost = found.select(parse_selection(args.member))
     if args.cost_margin is not None:
         config = replace(config, planner_cost_margin=args.cost_margin)
     if args.margin_guides != "run":

@@ -46,6 +46,7 @@ from exicl_algos.evaluation import evaluate_batched_policy
 from exicl_algos.exicl.config import ExICLConfig
 from exicl_algos.exicl.diffusion import Normalizer
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics
+from exicl_algos.exicl.feasible_set import parse_selection
 from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, discounted_sum, planner_cost
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run, train_inverse_dynamics, training_windows
 from exicl_envs.pointmaze import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, MAZES
@@ -173,7 +174,7 @@ def main() -> None:
         kind, _, which = spec.partition(":")
         if kind != "member" or not which:
             raise SystemExit(f"--guide {spec!r}: expected 'oracle' or 'member:K'")
-        member, model = found.select(int(which) if which.isdigit() else which)
+        member, model = found.select(parse_selection(which))
         auc = "–" if member.auc is None else f"{member.auc:.3f}"
         guides.append((f"member {member.index} (δ {member.delta:g}, AUC {auc})", model, member.lagrange_multiplier))
     own_k = config.inverse_dynamics_lookahead
