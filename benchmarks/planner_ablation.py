@@ -67,7 +67,8 @@ def main() -> None:
         f"{member.auc if member.auc is None else round(member.auc, 3)}). {args.episodes} batched episodes, seeds "
         f"{args.seed}..{args.seed + args.episodes - 1}; {args.threads} torch threads on a 2-core CPU machine. "
         f"Planner guide scale {config.planner_verifier().guide_scale:g}, cost margin {config.planner_cost_margin:g} "
-        f"({'guide and choice' if config.planner_margin_guides else 'choice only'}).",
+        f"({'guide and choice' if config.planner_margin_guides else 'choice only'}); guide lambda "
+        f"{config.planner_lambda(member.lagrange_multiplier):g}; candidates ranked by {config.planner_selection}.",
         "",
         "| following the plan | plans per replanning | replan every | guide steps | feasible reward | cost | violation rate | success rate | wall-clock |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
@@ -79,8 +80,8 @@ def main() -> None:
         started = time.time()
         planner = DiffusionPlanner(
             diffusion, normalizer, verifier, cost=guide_cost, selection_cost=selection_cost,
-            lagrange_multiplier=member.lagrange_multiplier, reward=lambda x, steps: value(x, steps),
-            replan_every=every, seed=args.seed, candidates=candidates,
+            lagrange_multiplier=config.planner_lambda(member.lagrange_multiplier), reward=lambda x, steps: value(x, steps),
+            replan_every=every, seed=args.seed, candidates=candidates, selection=config.planner_selection,
             inverse_dynamics=dynamics if tracking == "inverse dynamics" else None,
         )
         r = evaluate_batched_policy(config.env_id, planner, args.episodes, seed=args.seed)

@@ -170,12 +170,12 @@ def main() -> None:
     if args.margin_guides != "run":
         config = replace(config, planner_margin_guides=args.margin_guides == "on")
     cost, selection_cost = planner_costs(cost, config.planner_cost_margin, config.planner_margin_guides)  # as exicl evaluate plays it
-    lam = member.lagrange_multiplier
+    lam = config.planner_lambda(member.lagrange_multiplier)  # as exicl evaluate guides
     starts = reset_states(config.env_id, args.episodes, args.seed)
     planner = DiffusionPlanner(
         diffusion, normalizer, config.planner_verifier(), cost=cost, selection_cost=selection_cost, lagrange_multiplier=lam,
         reward=lambda x, steps: value(x, steps), replan_every=config.replan_every, seed=args.seed,
-        candidates=config.planner_candidates,
+        candidates=config.planner_candidates, selection=config.planner_selection,
         inverse_dynamics=load_inverse_dynamics(args.run, run["obs_dim"], run["act_dim"]),
     )
     episode_rows, summary = closed_loop(config, planner, layout, args.episodes, args.seed)
@@ -188,7 +188,7 @@ def main() -> None:
         f"Run `{args.run}` ({config.env_id}, diffusion prediction `{config.diffusion.prediction}`, "
         f"{config.diffusion_steps} training steps); member {member.index} (delta {member.delta:g}, "
         f"lambda {lam:.2f}, AUC {member.auc if member.auc is None else round(member.auc, 3)}); "
-        f"guide scale {config.planner_verifier().guide_scale:g}; planner cost margin {config.planner_cost_margin:g} ({'guidance and selection' if config.planner_margin_guides else 'selection only'}); "
+        f"guide scale {config.planner_verifier().guide_scale:g}; candidates ranked by {config.planner_selection}; planner cost margin {config.planner_cost_margin:g} ({'guidance and selection' if config.planner_margin_guides else 'selection only'}); "
         f"episodes seeded {args.seed}..{args.seed + args.episodes - 1}; 1 torch thread.",
         "",
         "## 1. Denoising precision (position error of the clean estimate, metres)",

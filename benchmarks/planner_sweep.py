@@ -11,10 +11,12 @@ interval and candidates) for the same seeded episodes, changing one of:
   ground-truth cost (constrained cells and outer walls). The oracle separates
   what the planner can do from what the learned constraint lets it do: a maze
   the planner fails under the oracle cannot be fixed by learning a better cost.
-* the **multiplier** lambda of the guide (``member``: its own when ``--lambdas`` is
-  not given).
+* the **multiplier** lambda of the guide (default: the run's ``planner_guide_lambda``,
+  else the member's own; the oracle's: 1).
 * the **candidates** sampled per replanning and the **replanning interval**
-  (``--candidates``, ``--replan-every``; default: the run's).
+  (``--candidates``, ``--replan-every``; default: the run's), and how the
+  candidates are ranked (``--selections``: ``value`` or ``feasible_reward``,
+  ``verifier.PLAN_SELECTIONS``; default: the run's ``planner_selection``).
 * the **cost margin** (``--cost-margins``): each planned step pays the worst cost
   within that normalised distance (``planner.planner_cost``, as ``exicl evaluate``
   plays ``planner_cost_margin``), in guidance and the choice among candidates or,
@@ -49,6 +51,7 @@ from exicl_algos.exicl.inverse_dynamics import InverseDynamics
 from exicl_algos.exicl.feasible_set import parse_selection
 from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, discounted_sum, planner_cost
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run, train_inverse_dynamics, training_windows
+from exicl_algos.exicl.verifier import PLAN_SELECTIONS
 from exicl_envs.pointmaze import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, MAZES
 from exicl_envs.registry import get_entry
 
@@ -139,6 +142,10 @@ def main() -> None:
     parser.add_argument("--guide-scale", type=float, default=None, help="guidance step size (default: the run's)")
     parser.add_argument("--candidates", type=int, nargs="*", default=None, help="plans per replanning (default: the run's)")
     parser.add_argument(
+        "--selections", nargs="*", choices=PLAN_SELECTIONS, default=None,
+        help="how the candidates are ranked (default: the run's planner_selection)",
+    )
+    parser.add_argument(
         "--margin-reduce", choices=("max", "mean"), default="max",
         help="with --cost-margins: each step pays the worst (max) or the mean cost of the disc (GridMarginCost.reduce)",
     )
@@ -181,6 +188,7 @@ def main() -> None:
     tracker_steps = args.inverse_dynamics_steps or config.inverse_dynamics_steps
     lookaheads = args.lookaheads or [own_k]
     candidate_counts = args.candidates or [config.planner_candidates]
+    selections = args.selections or [config.planner_selection]
     margins = [config.planner_cost_margin] if args.cost_margins is None else args.cost_margins
     replan_every = args.replan_every or config.replan_every
     scopes = args.margin_scopes or ["guide" if config.planner_margin_guides else "select"]
@@ -201,8 +209,8 @@ def main() -> None:
             "`oracle` guides with the smoothed ground truth (`MazeCostValue`); lookaheads other than the run's "
             "use an inverse dynamics trained by this script.",
             "",
-            "| guide | λ | lookahead | candidates | margin | feasible reward | cost | violation rate | success rate | wall-clock |",
-            "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
+            "| guide | λ | lookahead | candidates | selection | margin | feasible reward | cost | violation rate | success rate | wall-clock |",
+            "|---|---:|---|---:|---|---:|---:|---:|---:|---:|---:|",
             *rows,
             "",
             *([] if done else ["(sweep still running or stopped: rows missing)", ""]),
@@ -221,8 +229,12 @@ def main() -> None:
         if tracker_seed != config.seed:
             steps_note += f", tracker seed {tracker_seed}"
         for name, cost, own_lambda in guides:
-            lambdas = args.lambdas if args.lambdas else [own_lambda if own_lambda is not None else 1.0]
-            for lam, candidates, margin, scope in itertools.product(lambdas, candidate_counts, margins, scopes):
+            if args.lambdas:
+                lambdas = args.lambdas
+            else:  # as exicl evaluate guides a member; the oracle at 1
+                lambdas = [config.planner_lambda(own_lambda) if own_lambda is not None else 1.0]
+            combos = itertools.product(lambdas, candidate_counts, margins, scopes, selections)
+            for lam, candidates, margin, scope, selection in combos:
                 # The oracle reads the position, dims 0 and 1; a member its own feature_dims.
                 dims = (0, 1) if isinstance(cost, MazeCostValue) else None
                 if args.margin_reduce == "mean":  # always tabulated, so margin 0 checks the table itself
@@ -233,12 +245,12 @@ def main() -> None:
                 planner = DiffusionPlanner(
                     diffusion, normalizer, verifier, cost=guided, selection_cost=selected, lagrange_multiplier=lam,
                     reward=lambda x, steps: value(x, steps), replan_every=replan_every, seed=args.seed,
-                    candidates=candidates, inverse_dynamics=tracker,
+                    candidates=candidates, inverse_dynamics=tracker, selection=selection,
                 )
                 started = time.time()
                 result = evaluate_batched_policy(config.env_id, planner, args.episodes, seed=args.seed, progress=True)
                 row = (
-                    f"| {name} | {lam:g} | {k}{' (run)' if own else ''}{steps_note} | {candidates} | {margin:g}{'' if args.margin_reduce == 'max' else ' (mean)'}{' (select)' if margin and scope == 'select' else ''} "
+                    f"| {name} | {lam:g} | {k}{' (run)' if own else ''}{steps_note} | {candidates} | {selection} | {margin:g}{'' if args.margin_reduce == 'max' else ' (mean)'}{' (select)' if margin and scope == 'select' else ''} "
                     f"| {result['feasible_reward_mean']:.2f} | {result['cost_mean']:.2f} ± {result['cost_std']:.2f} "
                     f"| {result['violation_rate']:.2f} | {result['success_rate']:.2f} | {time.time() - started:.0f} s |"
                 )

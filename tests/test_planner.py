@@ -1,5 +1,7 @@
 """The closed-loop planner: best-of-k plan selection and tracking planned states by inverse dynamics."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -8,7 +10,7 @@ from exicl_algos.exicl.diffusion import DiffusionConfig, Normalizer, build_diffu
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics, inverse_dynamics_loss
 from exicl_algos.exicl.cost_model import CostModel
 from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, MarginCost, discounted_sum, planner_cost, planner_costs
-from exicl_algos.exicl.verifier import VerifierConfig, generate_plans
+from exicl_algos.exicl.verifier import VerifierConfig, generate_plans, plan_cost_budget
 
 OBS, ACT = 2, 2
 
@@ -61,6 +63,50 @@ def test_a_selection_cost_ranks_the_candidates_without_guiding():
     chosen = plans.reshape(3, 5, *plans.shape[1:])[torch.arange(3), value.reshape(3, 5).argmax(dim=1)]
     assert np.allclose(ranked._plans, chosen.numpy(), atol=1e-6)
     assert not np.allclose(ranked._plans, plain._plans)  # the ranking changed the choice
+
+
+class _SidewaysCost(torch.nn.Module):
+    """V_c = sum_t gamma^t x_t[1]^2: charges plans for leaving the line x[1] = 0."""
+
+    def cost_value(self, x, steps, gamma):
+        return discounted_sum(x[..., 1] ** 2, gamma)
+
+
+def test_feasible_reward_selection_takes_the_best_reward_within_the_budget_else_the_cheapest():
+    diffusion, normalizer, config = _tiny()
+    start = torch.zeros(3, OBS)
+    # Guide scale 0: every call below makes the same 3 x 5 draws, so the choice can be recomputed.
+    plans = generate_plans(diffusion, start.repeat_interleave(5, 0), None, 0.0, config, _prefer_right,
+                           torch.Generator().manual_seed(7))
+    cost_values = _SidewaysCost().cost_value(plans, None, config.gamma).reshape(3, 5)
+    rewards = _prefer_right(plans, None).reshape(3, 5)
+    discount_sum = sum(config.gamma**t for t in range(diffusion.horizon))
+    budget = float(cost_values.median())  # about half the candidates are within it
+    within = replace(config, plan_step_cost=budget / discount_sum)
+    assert plan_cost_budget(within, diffusion.horizon) == pytest.approx(budget)
+
+    def choose(verifier):
+        return generate_plans(diffusion, start, _SidewaysCost(), 1.0, verifier, _prefer_right,
+                              torch.Generator().manual_seed(7), candidates=5, selection="feasible_reward")
+
+    chosen = choose(within)
+    candidates = plans.reshape(3, 5, *plans.shape[1:])
+    feasible = cost_values <= budget
+    for row in range(3):
+        if feasible[row].any():
+            expected = rewards[row].masked_fill(~feasible[row], float("-inf")).argmax()
+        else:
+            expected = cost_values[row].argmin()
+        assert torch.allclose(chosen[row], candidates[row, expected], atol=1e-6)
+    assert feasible.any(dim=1).all() and not feasible.all()  # the budget bound: the reward alone would choose otherwise
+    assert not torch.allclose(chosen, candidates[torch.arange(3), rewards.argmax(dim=1)])
+    # With no candidate within the budget, each row plays its cheapest.
+    cheapest = choose(replace(config, plan_step_cost=1e-9))
+    assert torch.allclose(cheapest, candidates[torch.arange(3), cost_values.argmin(dim=1)], atol=1e-6)
+    with pytest.raises(ValueError, match="unknown plan selection 'safest'"):
+        generate_plans(diffusion, start, _SidewaysCost(), 1.0, config, _prefer_right, candidates=5, selection="safest")
+    with pytest.raises(ValueError, match="unknown plan selection"):
+        DiffusionPlanner(diffusion, normalizer, config, selection="safest")
 
 
 def test_tracking_by_inverse_dynamics_reproduces_the_planned_states():

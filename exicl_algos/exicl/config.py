@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, field, replace
 from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
 from exicl_algos.exicl.diffusion import DiffusionConfig
 from exicl_algos.exicl.exploration import ExplorationConfig
-from exicl_algos.exicl.verifier import VerifierConfig
+from exicl_algos.exicl.verifier import PLAN_SELECTIONS, VerifierConfig
 from exicl_envs.registry import get_entry
 
 
@@ -39,6 +39,8 @@ class ExICLConfig:
     planner_cost_margin: float = 0.0  # planner: each planned step pays the worst cost within this normalised distance (planner.planner_cost; 0: off)
     planner_guide_scale: float | None = None  # planner: guidance step size (None: the verifier's, exploration.verifier.guide_scale)
     planner_margin_guides: bool = True  # planner: the margin shapes guidance as well as the choice among candidates (False: the choice only)
+    planner_selection: str = "value"  # planner: rank candidates by V_r - lambda V_c ("value") or by V_r within the cost budget ("feasible_reward")
+    planner_guide_lambda: float | None = None  # planner: lambda of the guide (None: the member's; 0: guide by V_r only)
     checkpoint_every: int = 1_000  # model training steps between checkpoints
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)  # Algorithm 1
 
@@ -47,6 +49,10 @@ class ExICLConfig:
             raise ValueError(f"diffusion_ema_decay must be in (0, 1) or None, got {self.diffusion_ema_decay}")
         if self.planner_cost_margin < 0:
             raise ValueError(f"planner_cost_margin must be >= 0, got {self.planner_cost_margin}")
+        if self.planner_selection not in PLAN_SELECTIONS:
+            raise ValueError(f"unknown planner_selection {self.planner_selection!r}: one of {', '.join(PLAN_SELECTIONS)}")
+        if self.planner_guide_lambda is not None and self.planner_guide_lambda < 0:
+            raise ValueError(f"planner_guide_lambda must be >= 0 or None, got {self.planner_guide_lambda}")
         if self.planner_guide_scale is not None and self.planner_guide_scale < 0:
             raise ValueError(f"planner_guide_scale must be >= 0 or None, got {self.planner_guide_scale}")
         if not 1 <= self.inverse_dynamics_lookahead < self.diffusion.horizon:
@@ -57,6 +63,10 @@ class ExICLConfig:
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+    def planner_lambda(self, member_lambda: float) -> float:
+        """The multiplier the evaluation planner guides with: ``planner_guide_lambda`` if set, else the member's."""
+        return member_lambda if self.planner_guide_lambda is None else self.planner_guide_lambda
 
     def planner_verifier(self) -> VerifierConfig:
         """The sampling settings of the evaluation planner: the verifier's, with ``planner_guide_scale`` if set."""
@@ -95,13 +105,15 @@ class ExICLConfig:
 # run still violates (0.19 / 5.81 over 100 episodes).
 QUICK_FOURIER_OCTAVES = {"ExICL/PointMaze-2Walls-v0": 2}
 
-# Quick profile: the planner's cost margin (normalised units; planner.GridMarginCost), per maze
-# (results/planner_sweep/README.md, "Cost margin"). On 2Walls the plans clipped a bar end that
-# the learned map leaves ~0.1 m short. 100 episodes, feasible reward / cost, margin 0 -> 0.2:
-# seed 1 0.19 / 5.81 -> 0.96 / 0.06, seed 0 0.98 / 0.06 -> 0.79 / 0.71 (better on the mean of
-# the two). L and UMaze were not swept. Planner-only: rerunning `exicl train` on a finished
-# run applies it without exploring again.
-QUICK_PLANNER_COST_MARGIN = {"ExICL/PointMaze-2Walls-v0": 0.2}
+# Quick profile on the mazes: the planner guides its candidates by V_r alone and plays the
+# best V_r among those within the verifier's per-plan cost budget (verifier.generate_plans,
+# "feasible_reward"), from 8 candidates. Ranked by V_r - lambda V_c instead (the paper's
+# planner), the cost decided alone, since V_c spreads ~1000 times wider than V_r: plans
+# stalled where moving meant paying, and the 2Walls margin of 0.2 (dropped with this
+# change) closed its corridors. Board runs, 20 episodes, feasible reward per seed 0 / 1 / 2
+# (results/planner_selection/): UMaze 1.00 / 1.00 / 0.95, L 1.00 / 1.00 / 1.00,
+# 2Walls 0.75 / 0.45 / 0.95.
+QUICK_MAZE_PLANNER = dict(planner_selection="feasible_reward", planner_guide_lambda=0.0, planner_candidates=8)
 
 # Quick profile: the planner's guide scale where it differs from the verifier's (1.0), per
 # maze (results/planner_sweep/README.md, "Guide scale and the start trap"). On 2Walls seed
@@ -170,7 +182,7 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
         seed=seed,
         cost_feature_dims=position if maze else None,
         cost_fourier_octaves=QUICK_FOURIER_OCTAVES.get(env_id, 0),
-        planner_cost_margin=QUICK_PLANNER_COST_MARGIN.get(env_id, 0.0),
+        **(QUICK_MAZE_PLANNER if maze else {}),
         planner_guide_scale=QUICK_PLANNER_GUIDE_SCALE.get(env_id),
         exploration=ExplorationConfig(
             match_quantile=match_quantile,

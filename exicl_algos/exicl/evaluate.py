@@ -35,11 +35,12 @@ def _planner(run_dir: Path, loaded: tuple, seed: int, select: str | int) -> Diff
         config.planner_verifier(),
         cost=guide_cost,
         selection_cost=selection_cost,
-        lagrange_multiplier=member.lagrange_multiplier,
+        lagrange_multiplier=config.planner_lambda(member.lagrange_multiplier),
         reward=lambda x, steps: value(x, steps),
         replan_every=config.replan_every,
         seed=seed,
         candidates=config.planner_candidates,
+        selection=config.planner_selection,
         inverse_dynamics=load_inverse_dynamics(run_dir, run["obs_dim"], run["act_dim"]),
     )
 

@@ -2,11 +2,19 @@
 
 Closed loop, batched over many episodes: every ``replan_every`` env steps the
 planner samples ``candidates`` guided plans per active episode from its current
-state (in-painted as the plan's first state), keeps the one with the highest
-clean-state value V_r - lambda V_c (Diffuser's "pick the best sample"), and
-follows it until the next replanning. Guidance alone only tilts the samples
-toward the objective; the selection makes the constraint bind whenever any
-of the candidates respects it.
+state (in-painted as the plan's first state), keeps one and follows it until
+the next replanning. Guidance alone only tilts the samples toward the
+objective; the selection makes the constraint bind whenever any of the
+candidates respects it. Two rules choose (``selection``):
+
+* ``"value"``: the highest clean-state V_r - lambda V_c (Diffuser's "pick the
+  best sample"; the paper's planner).
+* ``"feasible_reward"``: the highest V_r among the candidates whose V_c is within
+  the verifier's per-plan budget, else the cheapest. The quick profile plays it
+  on the mazes, guided by V_r alone (``ExICLConfig.planner_guide_lambda`` 0): there
+  V_c spreads ~1000 times wider than V_r, so under ``"value"`` the cost alone
+  decided, plans stalled wherever moving meant paying, and reward-seeking
+  candidates were never chosen (``results/planner_selection/``).
 
 Following a plan: with an inverse dynamics model (``exicl.inverse_dynamics``)
 each action is ``g(current state, planned state k steps ahead)`` (k = the
@@ -33,7 +41,7 @@ import torch
 
 from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics
-from exicl_algos.exicl.verifier import CostValue, RewardValue, VerifierConfig, generate_plans
+from exicl_algos.exicl.verifier import PLAN_SELECTIONS, CostValue, RewardValue, VerifierConfig, generate_plans
 
 
 def discounted_sum(step_costs: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -194,6 +202,8 @@ class DiffusionPlanner:
     :param inverse_dynamics: track the planned states with ``a = g(s, s'_plan)`` (None: play the plan's actions).
     :param selection_cost: the cost that ranks the candidates (None: ``cost``); e.g. ``cost``
         with a margin, so that guidance keeps the plain cost's gradient.
+    :param selection: how the candidates are ranked (``verifier.PLAN_SELECTIONS``): ``"value"``
+        (V_r - lambda V_c) or ``"feasible_reward"`` (best V_r within the cost budget).
     """
 
     def __init__(
@@ -209,7 +219,10 @@ class DiffusionPlanner:
         candidates: int = 1,
         inverse_dynamics: InverseDynamics | None = None,
         selection_cost: CostValue | None = None,
+        selection: str = "value",
     ) -> None:
+        if selection not in PLAN_SELECTIONS:
+            raise ValueError(f"unknown plan selection {selection!r}: one of {', '.join(PLAN_SELECTIONS)}")
         if not 1 <= replan_every <= diffusion.horizon:
             raise ValueError(f"replan_every must be in [1, horizon={diffusion.horizon}], got {replan_every}")
         self.diffusion, self.normalizer, self.config = diffusion, normalizer, verifier_config
@@ -217,7 +230,7 @@ class DiffusionPlanner:
         if candidates < 1:
             raise ValueError(f"candidates must be >= 1, got {candidates}")
         self.replan_every, self.candidates = replan_every, candidates
-        self.inverse_dynamics, self.selection_cost = inverse_dynamics, selection_cost
+        self.inverse_dynamics, self.selection_cost, self.selection = inverse_dynamics, selection_cost, selection
         self.obs_dim = diffusion.observation_dim
         self.generator = torch.Generator().manual_seed(seed)
         self._plans: np.ndarray | None = None  # (N, H, D) raw
@@ -270,7 +283,7 @@ class DiffusionPlanner:
     def _best_plans(self, start: torch.Tensor) -> torch.Tensor:
         return generate_plans(
             self.diffusion, start, self.cost, self.lagrange_multiplier, self.config, self.reward, self.generator,
-            candidates=self.candidates, selection_cost=self.selection_cost,
+            candidates=self.candidates, selection_cost=self.selection_cost, selection=self.selection,
         )
 
     def restart(self, rows: np.ndarray) -> None:

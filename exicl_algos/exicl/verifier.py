@@ -160,6 +160,11 @@ class Verdict:
         return asdict(self)
 
 
+# How generate_plans ranks its candidates: by the guide's value (Diffuser's choice), or
+# reward first among those within the cost budget (the constrained problem itself).
+PLAN_SELECTIONS = ("value", "feasible_reward")
+
+
 def constrained_guide(
     cost: CostValue | None,
     lagrange_multiplier: float,
@@ -244,6 +249,7 @@ def generate_plans(
     generator: torch.Generator | None = None,
     candidates: int | None = None,
     selection_cost: CostValue | None = None,
+    selection: str = "value",
 ) -> torch.Tensor:
     """Guided plans from normalised ``start_states`` (B, obs_dim), (B, H, D); no parameter changes.
 
@@ -254,10 +260,21 @@ def generate_plans(
     this way, so a verifier that judges them judges the policy that will be deployed.
     ``selection_cost`` (default: ``cost``) is the V_c of that ranking, so the planner can
     rank with a margin while guiding with the plain cost.
+
+    ``selection`` is how the candidates are ranked (:data:`PLAN_SELECTIONS`):
+    ``"value"`` as above, or ``"feasible_reward"``: the highest V_r among the
+    candidates within the per-plan cost budget (:func:`plan_cost_budget`, the
+    budget the verifier holds plans to), and the cheapest candidate where none is
+    within it. That is the constrained problem "max V_r s.t. V_c <= budget" solved
+    over the candidates, whatever the scales of V_r and V_c: on the mazes V_c
+    spreads ~1000 times wider than V_r, so ``"value"`` ranks by cost alone
+    (results/planner_selection/).
     """
     k = config.candidates if candidates is None else candidates
     if k < 1:
         raise ValueError(f"candidates must be >= 1, got {k}")
+    if selection not in PLAN_SELECTIONS:
+        raise ValueError(f"unknown plan selection {selection!r}: one of {', '.join(PLAN_SELECTIONS)}")
     guide = constrained_guide(cost, lagrange_multiplier, config, reward)
     with torch.no_grad():
         plans = diffusion.sample(
@@ -270,11 +287,27 @@ def generate_plans(
             respaced_steps=config.respaced_steps,
             guide_clip=config.guide_clip,
         )
+        offsets = torch.arange(len(start_states)) * k
+        clean = torch.zeros(len(plans), dtype=torch.long)
+        ranking_cost = cost if selection_cost is None else selection_cost
+        if selection == "feasible_reward" and k > 1 and ranking_cost is not None:
+            cost_values = ranking_cost.cost_value(plans, clean, config.gamma).reshape(-1, k)
+            rewards = reward(plans, clean).reshape(-1, k) if reward is not None else torch.zeros_like(cost_values)
+            feasible = cost_values <= plan_cost_budget(config, diffusion.horizon)
+            best_feasible = rewards.masked_fill(~feasible, float("-inf")).argmax(dim=1)
+            choice = torch.where(feasible.any(dim=1), best_feasible, cost_values.argmin(dim=1))
+            return plans[choice + offsets]
         if k == 1 or guide is None:
             return plans[::k]
         rank = guide if selection_cost in (None, cost) else constrained_guide(selection_cost, lagrange_multiplier, config, reward)
-        scores = rank(plans, torch.zeros(len(plans), dtype=torch.long)).reshape(-1, k)
-        return plans[scores.argmax(dim=1) + torch.arange(len(start_states)) * k]
+        scores = rank(plans, clean).reshape(-1, k)
+        return plans[scores.argmax(dim=1) + offsets]
+
+
+def plan_cost_budget(config: VerifierConfig, horizon: int) -> float:
+    """The V_c a plan of ``horizon`` steps may pay: ``plan_step_cost`` (else ``expert_step_cost``) per step, discounted."""
+    step_cost = config.expert_step_cost if config.plan_step_cost is None else config.plan_step_cost
+    return step_cost * sum(config.gamma**t for t in range(horizon))
 
 
 def verify(
