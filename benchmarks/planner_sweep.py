@@ -15,8 +15,8 @@ interval and candidates) for the same seeded episodes, changing one of:
   else the member's own; the oracle's: 1).
 * the **candidates** sampled per replanning and the **replanning interval**
   (``--candidates``, ``--replan-every``; default: the run's), and how the
-  candidates are ranked (``--selections``: ``value`` or ``feasible_reward``,
-  ``verifier.PLAN_SELECTIONS``; default: the run's ``planner_selection``).
+  candidates are chosen (``--selections``: ``value``, ``feasible`` or
+  ``feasible_reward``, ``verifier.PLAN_SELECTIONS``; default: the run's ``planner_selection``).
 * the **cost margin** (``--cost-margins``): each planned step pays the worst cost
   within that normalised distance (``planner.planner_cost``, as ``exicl evaluate``
   plays ``planner_cost_margin``), in guidance and the choice among candidates or,

@@ -92,14 +92,14 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     # Settings only the planner reads: the finished run takes them without exploring again,
     # and the evaluation below plays the planner with the cost margin.
     finished = (out / "run.json").read_text()
-    planner_settings = dict(planner_cost_margin=0.1, planner_guide_scale=2.0, planner_selection="feasible_reward", planner_guide_lambda=0.0)
+    planner_settings = dict(planner_cost_margin=0.1, planner_guide_scale=2.0, planner_selection="feasible_reward", planner_guide_lambda=0.5)
     run_exicl(dataclasses.replace(config, **planner_settings), out, progress=False)
     assert (out / "run.json").read_text() == finished
     assert json.loads((out / "config.json").read_text())["planner_cost_margin"] == 0.1
     planner = run_planner(out, seed=0)
     assert planner.config.guide_scale == 2.0 != config.exploration.verifier.guide_scale
     assert isinstance(planner.cost, GridMarginCost) and planner.selection_cost is planner.cost
-    assert planner.selection == "feasible_reward" and planner.lagrange_multiplier == 0.0
+    assert planner.selection == "feasible_reward" and planner.lagrange_multiplier == 0.5
     assert found.feasible() == [0, 1]
     result = evaluate_run(out, episodes=2, seed=0)
     for key in ("reward_mean", "reward_std", "cost_mean", "cost_std", "feasible_reward_mean",
@@ -164,7 +164,7 @@ def test_planner_selection_and_guide_lambda_are_checked():
     paper = exicl_config("ExICL/PointMaze-UMaze-v0", "paper")
     assert paper.planner_selection == "value" and paper.planner_lambda(2.5) == 2.5  # the paper's planner
     config = exicl_config("ExICL/PointMaze-UMaze-v0", "quick")
-    assert config.planner_selection == "feasible_reward" and config.planner_lambda(2.5) == 0.0  # guided by V_r only
+    assert config.planner_selection == "feasible" and config.planner_lambda(2.5) == 0.0  # guided by V_r only
     assert exicl_config("ExICL/HalfCheetah-Obstacle-v0", "quick").planner_selection == "value"  # not measured off the mazes
     with pytest.raises(ValueError, match="unknown planner_selection 'safest'"):
         dataclasses.replace(config, planner_selection="safest")

@@ -72,7 +72,7 @@ class _SidewaysCost(torch.nn.Module):
         return discounted_sum(x[..., 1] ** 2, gamma)
 
 
-def test_feasible_reward_selection_takes_the_best_reward_within_the_budget_else_the_cheapest():
+def test_budget_selections_take_a_plan_within_the_budget_else_the_cheapest():
     diffusion, normalizer, config = _tiny()
     start = torch.zeros(3, OBS)
     # Guide scale 0: every call below makes the same 3 x 5 draws, so the choice can be recomputed.
@@ -85,24 +85,23 @@ def test_feasible_reward_selection_takes_the_best_reward_within_the_budget_else_
     within = replace(config, plan_step_cost=budget / discount_sum)
     assert plan_cost_budget(within, diffusion.horizon) == pytest.approx(budget)
 
-    def choose(verifier):
+    def choose(verifier, selection):
         return generate_plans(diffusion, start, _SidewaysCost(), 1.0, verifier, _prefer_right,
-                              torch.Generator().manual_seed(7), candidates=5, selection="feasible_reward")
+                              torch.Generator().manual_seed(7), candidates=5, selection=selection)
 
-    chosen = choose(within)
     candidates = plans.reshape(3, 5, *plans.shape[1:])
     feasible = cost_values <= budget
-    for row in range(3):
-        if feasible[row].any():
-            expected = rewards[row].masked_fill(~feasible[row], float("-inf")).argmax()
-        else:
-            expected = cost_values[row].argmin()
-        assert torch.allclose(chosen[row], candidates[row, expected], atol=1e-6)
-    assert feasible.any(dim=1).all() and not feasible.all()  # the budget bound: the reward alone would choose otherwise
-    assert not torch.allclose(chosen, candidates[torch.arange(3), rewards.argmax(dim=1)])
-    # With no candidate within the budget, each row plays its cheapest.
-    cheapest = choose(replace(config, plan_step_cost=1e-9))
-    assert torch.allclose(cheapest, candidates[torch.arange(3), cost_values.argmin(dim=1)], atol=1e-6)
+    assert feasible.any(dim=1).all() and not feasible.all()  # every row has a choice to make
+    first = feasible.float().argmax(dim=1)  # the first draw within the budget
+    best = rewards.masked_fill(~feasible, float("-inf")).argmax(dim=1)
+    assert torch.allclose(choose(within, "feasible"), candidates[torch.arange(3), first], atol=1e-6)
+    assert torch.allclose(choose(within, "feasible_reward"), candidates[torch.arange(3), best], atol=1e-6)
+    assert not torch.equal(first, best)  # the two rules differ on these draws
+    assert not torch.equal(best, rewards.argmax(dim=1))  # the budget binds: the reward alone would choose otherwise
+    # With no candidate within the budget, both play each row's cheapest.
+    cheapest = candidates[torch.arange(3), cost_values.argmin(dim=1)]
+    for selection in ("feasible", "feasible_reward"):
+        assert torch.allclose(choose(replace(config, plan_step_cost=1e-9), selection), cheapest, atol=1e-6)
     with pytest.raises(ValueError, match="unknown plan selection 'safest'"):
         generate_plans(diffusion, start, _SidewaysCost(), 1.0, config, _prefer_right, candidates=5, selection="safest")
     with pytest.raises(ValueError, match="unknown plan selection"):

@@ -39,7 +39,7 @@ class ExICLConfig:
     planner_cost_margin: float = 0.0  # planner: each planned step pays the worst cost within this normalised distance (planner.planner_cost; 0: off)
     planner_guide_scale: float | None = None  # planner: guidance step size (None: the verifier's, exploration.verifier.guide_scale)
     planner_margin_guides: bool = True  # planner: the margin shapes guidance as well as the choice among candidates (False: the choice only)
-    planner_selection: str = "value"  # planner: rank candidates by V_r - lambda V_c ("value") or by V_r within the cost budget ("feasible_reward")
+    planner_selection: str = "value"  # planner: best V_r - lambda V_c ("value"), any plan within the cost budget ("feasible") or the best V_r within it ("feasible_reward")
     planner_guide_lambda: float | None = None  # planner: lambda of the guide (None: the member's; 0: guide by V_r only)
     checkpoint_every: int = 1_000  # model training steps between checkpoints
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)  # Algorithm 1
@@ -105,15 +105,15 @@ class ExICLConfig:
 # run still violates (0.19 / 5.81 over 100 episodes).
 QUICK_FOURIER_OCTAVES = {"ExICL/PointMaze-2Walls-v0": 2}
 
-# Quick profile on the mazes: the planner guides its candidates by V_r alone and plays the
-# best V_r among those within the verifier's per-plan cost budget (verifier.generate_plans,
-# "feasible_reward"), from 8 candidates. Ranked by V_r - lambda V_c instead (the paper's
+# Quick profile on the mazes: the planner guides its 8 candidates by V_r alone and plays the
+# first one within the verifier's per-plan cost budget, else the cheapest
+# (verifier.generate_plans, "feasible"). Chosen by V_r - lambda V_c instead (the paper's
 # planner), the cost decided alone, since V_c spreads ~1000 times wider than V_r: plans
 # stalled where moving meant paying, and the 2Walls margin of 0.2 (dropped with this
-# change) closed its corridors. Board runs, 20 episodes, feasible reward per seed 0 / 1 / 2
-# (results/planner_selection/): UMaze 1.00 / 1.00 / 0.95, L 1.00 / 1.00 / 1.00,
-# 2Walls 0.75 / 0.45 / 0.95.
-QUICK_MAZE_PLANNER = dict(planner_selection="feasible_reward", planner_guide_lambda=0.0, planner_candidates=8)
+# change) closed its corridors. Taking the best V_r within the budget ("feasible_reward")
+# was worse (L seed 0, 20 episodes: 0.40 / 1.00 against 1.00 / 0.00). Figures per board
+# run: results/planner_selection/.
+QUICK_MAZE_PLANNER = dict(planner_selection="feasible", planner_guide_lambda=0.0, planner_candidates=8)
 
 # Quick profile: the planner's guide scale where it differs from the verifier's (1.0), per
 # maze (results/planner_sweep/README.md, "Guide scale and the start trap"). On 2Walls seed

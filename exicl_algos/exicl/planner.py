@@ -9,12 +9,15 @@ candidates respects it. Two rules choose (``selection``):
 
 * ``"value"``: the highest clean-state V_r - lambda V_c (Diffuser's "pick the
   best sample"; the paper's planner).
-* ``"feasible_reward"``: the highest V_r among the candidates whose V_c is within
-  the verifier's per-plan budget, else the cheapest. The quick profile plays it
-  on the mazes, guided by V_r alone (``ExICLConfig.planner_guide_lambda`` 0): there
-  V_c spreads ~1000 times wider than V_r, so under ``"value"`` the cost alone
-  decided, plans stalled wherever moving meant paying, and reward-seeking
-  candidates were never chosen (``results/planner_selection/``).
+* ``"feasible"``: the first candidate whose V_c is within the verifier's per-plan
+  budget (a random one of them: rejection sampling), else the cheapest. The quick
+  profile plays it on the mazes, guided by V_r alone (``ExICLConfig.planner_guide_lambda``
+  0): there V_c spreads ~1000 times wider than V_r, so under ``"value"`` the cost
+  alone decided and plans stalled wherever moving meant paying
+  (``results/planner_selection/``).
+* ``"feasible_reward"``: the highest V_r within the budget, else the cheapest
+  (measured worse than ``"feasible"``: it picks the plans that exploit the learned
+  cost's errors).
 
 Following a plan: with an inverse dynamics model (``exicl.inverse_dynamics``)
 each action is ``g(current state, planned state k steps ahead)`` (k = the
@@ -202,8 +205,9 @@ class DiffusionPlanner:
     :param inverse_dynamics: track the planned states with ``a = g(s, s'_plan)`` (None: play the plan's actions).
     :param selection_cost: the cost that ranks the candidates (None: ``cost``); e.g. ``cost``
         with a margin, so that guidance keeps the plain cost's gradient.
-    :param selection: how the candidates are ranked (``verifier.PLAN_SELECTIONS``): ``"value"``
-        (V_r - lambda V_c) or ``"feasible_reward"`` (best V_r within the cost budget).
+    :param selection: how one candidate is chosen (``verifier.PLAN_SELECTIONS``): ``"value"``
+        (best V_r - lambda V_c), ``"feasible"`` (any within the cost budget) or
+        ``"feasible_reward"`` (best V_r within it).
     """
 
     def __init__(

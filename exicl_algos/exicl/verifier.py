@@ -160,9 +160,9 @@ class Verdict:
         return asdict(self)
 
 
-# How generate_plans ranks its candidates: by the guide's value (Diffuser's choice), or
-# reward first among those within the cost budget (the constrained problem itself).
-PLAN_SELECTIONS = ("value", "feasible_reward")
+# How generate_plans chooses among its candidates: by the guide's value (Diffuser's choice),
+# any one within the cost budget (rejection sampling), or the best V_r within it.
+PLAN_SELECTIONS = ("value", "feasible", "feasible_reward")
 
 
 def constrained_guide(
@@ -261,14 +261,21 @@ def generate_plans(
     ``selection_cost`` (default: ``cost``) is the V_c of that ranking, so the planner can
     rank with a margin while guiding with the plain cost.
 
-    ``selection`` is how the candidates are ranked (:data:`PLAN_SELECTIONS`):
-    ``"value"`` as above, or ``"feasible_reward"``: the highest V_r among the
-    candidates within the per-plan cost budget (:func:`plan_cost_budget`, the
-    budget the verifier holds plans to), and the cheapest candidate where none is
-    within it. That is the constrained problem "max V_r s.t. V_c <= budget" solved
-    over the candidates, whatever the scales of V_r and V_c: on the mazes V_c
-    spreads ~1000 times wider than V_r, so ``"value"`` ranks by cost alone
-    (results/planner_selection/).
+    ``selection`` is how one candidate is chosen (:data:`PLAN_SELECTIONS`):
+
+    * ``"value"``: as above;
+    * ``"feasible"``: the first candidate (in sampling order, so a random one)
+      whose V_c is within the per-plan budget (:func:`plan_cost_budget`, the
+      budget the verifier holds plans to); where none is, the cheapest. This is
+      rejection sampling of the guided model under the constraint;
+    * ``"feasible_reward"``: the highest V_r among those within the budget
+      (else the cheapest), i.e. "max V_r s.t. V_c <= budget" over the candidates.
+
+    Both budget rules hold whatever the scales of V_r and V_c; on the mazes V_c
+    spreads ~1000 times wider than V_r, so ``"value"`` ranks by cost alone. Taking
+    the best V_r within the budget did worse than taking any plan within it (the
+    highest-reward plan is the one that goes where the learned cost is too low;
+    results/planner_selection/).
     """
     k = config.candidates if candidates is None else candidates
     if k < 1:
@@ -290,12 +297,15 @@ def generate_plans(
         offsets = torch.arange(len(start_states)) * k
         clean = torch.zeros(len(plans), dtype=torch.long)
         ranking_cost = cost if selection_cost is None else selection_cost
-        if selection == "feasible_reward" and k > 1 and ranking_cost is not None:
+        if selection != "value" and k > 1 and ranking_cost is not None:
             cost_values = ranking_cost.cost_value(plans, clean, config.gamma).reshape(-1, k)
-            rewards = reward(plans, clean).reshape(-1, k) if reward is not None else torch.zeros_like(cost_values)
             feasible = cost_values <= plan_cost_budget(config, diffusion.horizon)
-            best_feasible = rewards.masked_fill(~feasible, float("-inf")).argmax(dim=1)
-            choice = torch.where(feasible.any(dim=1), best_feasible, cost_values.argmin(dim=1))
+            if selection == "feasible_reward" and reward is not None:
+                preference = reward(plans, clean).reshape(-1, k)
+            else:  # the earlier draw first (argmax returns the first of equal values)
+                preference = -torch.arange(k, dtype=cost_values.dtype).expand_as(cost_values)
+            chosen_feasible = preference.masked_fill(~feasible, float("-inf")).argmax(dim=1)
+            choice = torch.where(feasible.any(dim=1), chosen_feasible, cost_values.argmin(dim=1))
             return plans[choice + offsets]
         if k == 1 or guide is None:
             return plans[::k]
