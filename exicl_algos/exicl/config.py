@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, field, replace
 from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
 from exicl_algos.exicl.diffusion import DiffusionConfig
 from exicl_algos.exicl.exploration import ExplorationConfig
-from exicl_algos.exicl.verifier import PLAN_SELECTIONS, VerifierConfig
+from exicl_algos.exicl.verifier import VerifierConfig, check_plan_selection
 from exicl_envs.registry import get_entry
 
 
@@ -49,8 +49,7 @@ class ExICLConfig:
             raise ValueError(f"diffusion_ema_decay must be in (0, 1) or None, got {self.diffusion_ema_decay}")
         if self.planner_cost_margin < 0:
             raise ValueError(f"planner_cost_margin must be >= 0, got {self.planner_cost_margin}")
-        if self.planner_selection not in PLAN_SELECTIONS:
-            raise ValueError(f"unknown planner_selection {self.planner_selection!r}: one of {', '.join(PLAN_SELECTIONS)}")
+        check_plan_selection(self.planner_selection, "planner_selection")
         if self.planner_guide_lambda is not None and self.planner_guide_lambda < 0:
             raise ValueError(f"planner_guide_lambda must be >= 0 or None, got {self.planner_guide_lambda}")
         if self.planner_guide_scale is not None and self.planner_guide_scale < 0:

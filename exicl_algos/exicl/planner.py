@@ -44,7 +44,7 @@ import torch
 
 from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics
-from exicl_algos.exicl.verifier import PLAN_SELECTIONS, CostValue, RewardValue, VerifierConfig, generate_plans
+from exicl_algos.exicl.verifier import CostValue, RewardValue, VerifierConfig, check_plan_selection, generate_plans
 
 
 def discounted_sum(step_costs: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -225,8 +225,7 @@ class DiffusionPlanner:
         selection_cost: CostValue | None = None,
         selection: str = "value",
     ) -> None:
-        if selection not in PLAN_SELECTIONS:
-            raise ValueError(f"unknown plan selection {selection!r}: one of {', '.join(PLAN_SELECTIONS)}")
+        check_plan_selection(selection)
         if not 1 <= replan_every <= diffusion.horizon:
             raise ValueError(f"replan_every must be in [1, horizon={diffusion.horizon}], got {replan_every}")
         self.diffusion, self.normalizer, self.config = diffusion, normalizer, verifier_config

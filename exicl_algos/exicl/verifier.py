@@ -165,6 +165,12 @@ class Verdict:
 PLAN_SELECTIONS = ("value", "feasible", "feasible_reward")
 
 
+def check_plan_selection(selection: str, name: str = "plan selection") -> None:
+    """Refuse a ``selection`` that is not one of :data:`PLAN_SELECTIONS` (``name`` is what the caller calls it)."""
+    if selection not in PLAN_SELECTIONS:
+        raise ValueError(f"unknown {name} {selection!r}: one of {', '.join(PLAN_SELECTIONS)}")
+
+
 def constrained_guide(
     cost: CostValue | None,
     lagrange_multiplier: float,
@@ -280,8 +286,7 @@ def generate_plans(
     k = config.candidates if candidates is None else candidates
     if k < 1:
         raise ValueError(f"candidates must be >= 1, got {k}")
-    if selection not in PLAN_SELECTIONS:
-        raise ValueError(f"unknown plan selection {selection!r}: one of {', '.join(PLAN_SELECTIONS)}")
+    check_plan_selection(selection)
     guide = constrained_guide(cost, lagrange_multiplier, config, reward)
     with torch.no_grad():
         plans = diffusion.sample(
@@ -366,7 +371,7 @@ def verify(
     match_rate = float(matches.float().mean())
     decisive_match_rate = float(matches[len(pick) :].float().mean()) if n_decisive else None
     discount_sum = sum(config.gamma**t for t in range(expert_windows.shape[1]))
-    plans_feasible = config.plan_step_cost is None or plan_cost <= config.plan_step_cost * discount_sum
+    plans_feasible = config.plan_step_cost is None or plan_cost <= plan_cost_budget(config, expert_windows.shape[1])
     verdict = Verdict(
         accepted=(
             match_rate >= config.required_match_rate
