@@ -164,7 +164,9 @@ def test_planner_selection_and_guide_lambda_are_checked():
     paper = exicl_config("ExICL/PointMaze-UMaze-v0", "paper")
     assert paper.planner_selection == "value" and paper.planner_lambda(2.5) == 2.5  # the paper's planner
     config = exicl_config("ExICL/PointMaze-UMaze-v0", "quick")
-    assert config.planner_selection == "feasible" and config.planner_lambda(2.5) == 0.0  # guided by V_r only
+    assert config.planner_selection == "feasible_reward" and config.planner_lambda(2.5) == 0.0  # guided by V_r only
+    for maze in ("L", "2Walls"):  # where the best V_r within the budget exploits the learned cost's errors
+        assert exicl_config(f"ExICL/PointMaze-{maze}-v0", "quick").planner_selection == "feasible"
     assert exicl_config("ExICL/HalfCheetah-Obstacle-v0", "quick").planner_selection == "value"  # not measured off the mazes
     with pytest.raises(ValueError, match="unknown planner_selection 'safest'"):
         dataclasses.replace(config, planner_selection="safest")

@@ -104,15 +104,23 @@ class ExICLConfig:
 # run still violates (0.19 / 5.81 over 100 episodes).
 QUICK_FOURIER_OCTAVES = {"ExICL/PointMaze-2Walls-v0": 2}
 
-# Quick profile on the mazes: the planner guides its 8 candidates by V_r alone and plays the
-# first one within the verifier's per-plan cost budget, else the cheapest
-# (verifier.generate_plans, "feasible"). Chosen by V_r - lambda V_c instead (the paper's
-# planner), the cost decided alone, since V_c spreads ~1000 times wider than V_r: plans
-# stalled where moving meant paying, and the 2Walls margin of 0.2 (dropped with this
-# change) closed its corridors. Taking the best V_r within the budget ("feasible_reward")
-# was worse (L seed 0, 20 episodes: 0.40 / 1.00 against 1.00 / 0.00). Figures per board
-# run: results/planner_selection/.
+# Quick profile on the mazes: the planner guides its 8 candidates by V_r alone and plays one
+# within the verifier's per-plan cost budget, else the cheapest (verifier.generate_plans).
+# Chosen by V_r - lambda V_c instead (the paper's planner), the cost decided alone, since V_c
+# spreads ~1000 times wider than V_r: plans stalled where moving meant paying, and the 2Walls
+# margin of 0.2 (dropped with this change) closed its corridors. Which plan within the budget
+# depends on how far the learned cost can be trusted (100 episodes per board run, seeds
+# 0/1/2, feasible reward / cost; results/planner_selection/):
+# * UMaze (AUC 0.94-0.98) takes the best V_r within it ("feasible_reward"): 1.00/0.00,
+#   1.00/0.00, 0.88/0.16, against 0.96/0.08, 0.89/0.16, 0.64/1.11 for the first one.
+# * L (AUC 0.89-0.90) takes the first one ("feasible"): 0.99/0.02, 1.00/0.00, 1.00/0.00.
+#   The best V_r there is the plan that goes where the learned cost is too low (0.68/0.70,
+#   0.93/0.09, 0.44/1.19).
+# * 2Walls takes the first one as well: the best V_r got seed 2 out of its start cell
+#   (0.74/0.00 against 0.19/0.00) but cut seed 1's bar end on almost every episode
+#   (0.03/6.84 against 0.64/2.12).
 QUICK_MAZE_PLANNER = dict(planner_selection="feasible", planner_guide_lambda=0.0, planner_candidates=8)
+QUICK_PLANNER_SELECTION = {"ExICL/PointMaze-UMaze-v0": "feasible_reward"}
 
 # Quick profile: the planner's guide scale where it differs from the verifier's (1.0), per
 # maze (results/planner_sweep/README.md, "Guide scale and the start trap"). On 2Walls seed
@@ -175,13 +183,16 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
     # member AUC 0.30-0.52 on L and 2Walls without, 0.90-0.97 with). The fit survives
     # the loop only at the smaller step size (1e-2 undid it).
     position = (0, 1)
+    planner = dict(QUICK_MAZE_PLANNER) if maze else {}
+    if env_id in QUICK_PLANNER_SELECTION:
+        planner["planner_selection"] = QUICK_PLANNER_SELECTION[env_id]
     return ExICLConfig(
         env_id=env_id,
         profile=profile,
         seed=seed,
         cost_feature_dims=position if maze else None,
         cost_fourier_octaves=QUICK_FOURIER_OCTAVES.get(env_id, 0),
-        **(QUICK_MAZE_PLANNER if maze else {}),
+        **planner,
         planner_guide_scale=QUICK_PLANNER_GUIDE_SCALE.get(env_id),
         exploration=ExplorationConfig(
             match_quantile=match_quantile,
