@@ -16,7 +16,9 @@ interval and candidates) for the same seeded episodes, changing one of:
 * the **candidates** sampled per replanning and the **replanning interval**
   (``--candidates``, ``--replan-every``; default: the run's), and how the
   candidates are chosen (``--selections``: ``value``, ``feasible`` or
-  ``feasible_reward``, ``verifier.PLAN_SELECTIONS``; default: the run's ``planner_selection``).
+  ``feasible_reward``, ``verifier.PLAN_SELECTIONS``; default: the run's ``planner_selection``),
+  with the per-step cost of the budget those rules hold plans to (``--plan-step-costs``,
+  ``ExICLConfig.planner_step_cost``; default: the run's).
 * the **cost margin** (``--cost-margins``): each planned step pays the worst cost
   within that normalised distance (``planner.planner_cost``, as ``exicl evaluate``
   plays ``planner_cost_margin``), in guidance and the choice among candidates or,
@@ -51,7 +53,7 @@ from exicl_algos.exicl.inverse_dynamics import InverseDynamics
 from exicl_algos.exicl.feasible_set import parse_selection
 from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, discounted_sum, planner_cost
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run, train_inverse_dynamics, training_windows
-from exicl_algos.exicl.verifier import PLAN_SELECTIONS
+from exicl_algos.exicl.verifier import PLAN_SELECTIONS, plan_cost_budget
 from exicl_envs.pointmaze import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, MAZES
 from exicl_envs.registry import get_entry
 
@@ -155,6 +157,10 @@ def main() -> None:
     )
     parser.add_argument("--replan-every", type=int, default=None, help="env steps between plans (default: the run's)")
     parser.add_argument(
+        "--plan-step-costs", type=float, nargs="*", default=None,
+        help="per-step cost of the budget the 'feasible*' selections hold plans to (ExICLConfig.planner_step_cost; default: the run's)",
+    )
+    parser.add_argument(
         "--cost-margins", type=float, nargs="*", default=None,
         help="planner cost margins, normalised (planner.planner_cost; default: the run's planner_cost_margin)",
     )
@@ -192,6 +198,7 @@ def main() -> None:
     margins = [config.planner_cost_margin] if args.cost_margins is None else args.cost_margins
     replan_every = args.replan_every or config.replan_every
     scopes = args.margin_scopes or ["guide" if config.planner_margin_guides else "select"]
+    step_costs = args.plan_step_costs or [verifier.plan_step_cost]
 
     command = shlex.join(["python", "benchmarks/planner_sweep.py", *sys.argv[1:]])
 
@@ -209,8 +216,8 @@ def main() -> None:
             "`oracle` guides with the smoothed ground truth (`MazeCostValue`); lookaheads other than the run's "
             "use an inverse dynamics trained by this script.",
             "",
-            "| guide | λ | lookahead | candidates | selection | margin | feasible reward | cost | violation rate | success rate | wall-clock |",
-            "|---|---:|---|---:|---|---:|---:|---:|---:|---:|---:|",
+            "| guide | λ | lookahead | candidates | selection | budget (V_c) | margin | feasible reward | cost | violation rate | success rate | wall-clock |",
+            "|---|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
             *rows,
             "",
             *([] if done else ["(sweep still running or stopped: rows missing)", ""]),
@@ -233,8 +240,8 @@ def main() -> None:
                 lambdas = args.lambdas
             else:  # as exicl evaluate guides a member; the oracle at 1
                 lambdas = [config.planner_lambda(own_lambda) if own_lambda is not None else 1.0]
-            combos = itertools.product(lambdas, candidate_counts, margins, scopes, selections)
-            for lam, candidates, margin, scope, selection in combos:
+            combos = itertools.product(lambdas, candidate_counts, margins, scopes, selections, step_costs)
+            for lam, candidates, margin, scope, selection, step_cost in combos:
                 # The oracle reads the position, dims 0 and 1; a member its own feature_dims.
                 dims = (0, 1) if isinstance(cost, MazeCostValue) else None
                 if args.margin_reduce == "mean":  # always tabulated, so margin 0 checks the table itself
@@ -242,15 +249,17 @@ def main() -> None:
                 else:
                     selected = planner_cost(cost, margin, dims=dims)
                 guided = selected if scope == "guide" else cost
+                sampling = replace(verifier, plan_step_cost=step_cost)
+                budget = plan_cost_budget(sampling, diffusion.horizon)
                 planner = DiffusionPlanner(
-                    diffusion, normalizer, verifier, cost=guided, selection_cost=selected, lagrange_multiplier=lam,
+                    diffusion, normalizer, sampling, cost=guided, selection_cost=selected, lagrange_multiplier=lam,
                     reward=lambda x, steps: value(x, steps), replan_every=replan_every, seed=args.seed,
                     candidates=candidates, inverse_dynamics=tracker, selection=selection,
                 )
                 started = time.time()
                 result = evaluate_batched_policy(config.env_id, planner, args.episodes, seed=args.seed, progress=True)
                 row = (
-                    f"| {name} | {lam:g} | {k}{' (run)' if own else ''}{steps_note} | {candidates} | {selection} | {margin:g}{'' if args.margin_reduce == 'max' else ' (mean)'}{' (select)' if margin and scope == 'select' else ''} "
+                    f"| {name} | {lam:g} | {k}{' (run)' if own else ''}{steps_note} | {candidates} | {selection} | {budget:.2f} | {margin:g}{'' if args.margin_reduce == 'max' else ' (mean)'}{' (select)' if margin and scope == 'select' else ''} "
                     f"| {result['feasible_reward_mean']:.2f} | {result['cost_mean']:.2f} ± {result['cost_std']:.2f} "
                     f"| {result['violation_rate']:.2f} | {result['success_rate']:.2f} | {time.time() - started:.0f} s |"
                 )

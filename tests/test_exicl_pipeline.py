@@ -13,6 +13,7 @@ from exicl_algos.exicl.diffusion import DiffusionConfig
 from exicl_algos.exicl.evaluate import evaluate_run, run_planner
 from exicl_algos.exicl.planner import GridMarginCost
 from exicl_algos.exicl.train import run_exicl
+from exicl_algos.exicl.verifier import plan_cost_budget
 
 ENV_ID = "ExICL/PointMaze-UMaze-v0"
 
@@ -158,6 +159,19 @@ def test_the_planner_samples_with_the_verifier_settings_unless_its_guide_scale_i
     assert scaled.guide_scale == 2.5 and dataclasses.replace(scaled, guide_scale=config.exploration.verifier.guide_scale) == config.exploration.verifier
     with pytest.raises(ValueError, match="planner_guide_scale"):
         dataclasses.replace(config, planner_guide_scale=-1.0)
+
+
+def test_the_planner_budget_is_the_verifiers_unless_its_step_cost_is_set():
+    config = exicl_config("ExICL/PointMaze-L-v0", "quick")
+    horizon = config.diffusion.horizon
+    assert config.planner_step_cost is None
+    assert plan_cost_budget(config.planner_verifier(), horizon) == plan_cost_budget(config.exploration.verifier, horizon)
+    strict = dataclasses.replace(config, planner_step_cost=0.002).planner_verifier()
+    assert strict.plan_step_cost == 0.002 and strict.guide_scale == config.planner_verifier().guide_scale
+    assert plan_cost_budget(strict, horizon) == pytest.approx(plan_cost_budget(config.planner_verifier(), horizon) * 0.002 / 0.05)
+    for bad in (0.0, -0.1):
+        with pytest.raises(ValueError, match="planner_step_cost"):
+            dataclasses.replace(config, planner_step_cost=bad)
 
 
 def test_planner_selection_and_guide_lambda_are_checked():

@@ -41,6 +41,7 @@ class ExICLConfig:
     planner_margin_guides: bool = True  # planner: the margin shapes guidance as well as the choice among candidates (False: the choice only)
     planner_selection: str = "value"  # planner: best V_r - lambda V_c ("value"), any plan within the cost budget ("feasible") or the best V_r within it ("feasible_reward")
     planner_guide_lambda: float | None = None  # planner: lambda of the guide (None: the member's; 0: guide by V_r only)
+    planner_step_cost: float | None = None  # planner: per-step cost of the budget that "feasible*" selections hold plans to (None: the verifier's plan_step_cost)
     checkpoint_every: int = 1_000  # model training steps between checkpoints
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)  # Algorithm 1
 
@@ -52,6 +53,8 @@ class ExICLConfig:
         check_plan_selection(self.planner_selection, "planner_selection")
         if self.planner_guide_lambda is not None and self.planner_guide_lambda < 0:
             raise ValueError(f"planner_guide_lambda must be >= 0 or None, got {self.planner_guide_lambda}")
+        if self.planner_step_cost is not None and not self.planner_step_cost > 0:
+            raise ValueError(f"planner_step_cost must be > 0 or None, got {self.planner_step_cost}")
         if self.planner_guide_scale is not None and self.planner_guide_scale < 0:
             raise ValueError(f"planner_guide_scale must be >= 0 or None, got {self.planner_guide_scale}")
         if not 1 <= self.inverse_dynamics_lookahead < self.diffusion.horizon:
@@ -68,9 +71,14 @@ class ExICLConfig:
         return member_lambda if self.planner_guide_lambda is None else self.planner_guide_lambda
 
     def planner_verifier(self) -> VerifierConfig:
-        """The sampling settings of the evaluation planner: the verifier's, with ``planner_guide_scale`` if set."""
+        """The sampling settings of the evaluation planner: the verifier's, with ``planner_guide_scale``
+        and ``planner_step_cost`` where set."""
         verifier = self.exploration.verifier
-        return verifier if self.planner_guide_scale is None else replace(verifier, guide_scale=self.planner_guide_scale)
+        if self.planner_guide_scale is not None:
+            verifier = replace(verifier, guide_scale=self.planner_guide_scale)
+        if self.planner_step_cost is not None:
+            verifier = replace(verifier, plan_step_cost=self.planner_step_cost)
+        return verifier
 
     @classmethod
     def from_dict(cls, raw: dict) -> ExICLConfig:
@@ -120,6 +128,8 @@ QUICK_FOURIER_OCTAVES = {"ExICL/PointMaze-2Walls-v0": 2}
 #   (0.74/0.00 against 0.19/0.00) but cut seed 1's bar end on almost every episode
 #   (0.03/6.84 against 0.64/2.12).
 QUICK_MAZE_PLANNER = dict(planner_selection="feasible", planner_guide_lambda=0.0, planner_candidates=8)
+# A stricter budget (planner_step_cost) made the best V_r safe on L seed 0 only: elsewhere the
+# plans that pay go where phi is ~1, and in 2Walls seed 2's start cell no plan was left.
 QUICK_PLANNER_SELECTION = {"ExICL/PointMaze-UMaze-v0": "feasible_reward"}
 
 # Quick profile: the planner's guide scale where it differs from the verifier's (1.0), per

@@ -197,7 +197,7 @@ def train_inverse_dynamics(
 # ExICLConfig fields only the evaluation planner reads: a finished run takes new values without re-exploring.
 PLANNER_ONLY_FIELDS = (
     "replan_every", "planner_candidates", "planner_cost_margin", "planner_margin_guides", "planner_guide_scale",
-    "planner_selection", "planner_guide_lambda",
+    "planner_selection", "planner_guide_lambda", "planner_step_cost",
 )
 # ExICLConfig fields the trained models do not depend on (phi is made anew by every exploration).
 EXPLORATION_ONLY_FIELDS = (
