@@ -127,10 +127,14 @@ QUICK_FOURIER_OCTAVES = {"ExICL/PointMaze-2Walls-v0": 2}
 # * 2Walls takes the first one as well: the best V_r got seed 2 out of its start cell
 #   (0.74/0.00 against 0.19/0.00) but cut seed 1's bar end on almost every episode
 #   (0.03/6.84 against 0.64/2.12).
-QUICK_MAZE_PLANNER = dict(planner_selection="feasible", planner_guide_lambda=0.0, planner_candidates=8)
 # A stricter budget (planner_step_cost) made the best V_r safe on L seed 0 only: elsewhere the
 # plans that pay go where phi is ~1, and in 2Walls seed 2's start cell no plan was left.
-QUICK_PLANNER_SELECTION = {"ExICL/PointMaze-UMaze-v0": "feasible_reward"}
+QUICK_PLANNER_SELECTION = {
+    "ExICL/PointMaze-UMaze-v0": "feasible_reward",
+    "ExICL/PointMaze-L-v0": "feasible",
+    "ExICL/PointMaze-2Walls-v0": "feasible",
+}
+QUICK_MAZE_PLANNER = dict(planner_guide_lambda=0.0, planner_candidates=8)
 
 # Quick profile: the planner's guide scale where it differs from the verifier's (1.0), per
 # maze (results/planner_sweep/README.md, "Guide scale and the start trap"). On 2Walls seed
@@ -193,16 +197,14 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
     # member AUC 0.30-0.52 on L and 2Walls without, 0.90-0.97 with). The fit survives
     # the loop only at the smaller step size (1e-2 undid it).
     position = (0, 1)
-    planner = dict(QUICK_MAZE_PLANNER) if maze else {}
-    if env_id in QUICK_PLANNER_SELECTION:
-        planner["planner_selection"] = QUICK_PLANNER_SELECTION[env_id]
     return ExICLConfig(
         env_id=env_id,
         profile=profile,
         seed=seed,
         cost_feature_dims=position if maze else None,
         cost_fourier_octaves=QUICK_FOURIER_OCTAVES.get(env_id, 0),
-        **planner,
+        **(QUICK_MAZE_PLANNER if maze else {}),
+        planner_selection=QUICK_PLANNER_SELECTION.get(env_id, "value"),
         planner_guide_scale=QUICK_PLANNER_GUIDE_SCALE.get(env_id),
         exploration=ExplorationConfig(
             match_quantile=match_quantile,
