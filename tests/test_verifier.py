@@ -347,3 +347,42 @@ def test_exploration_warm_start_needs_the_offline_windows(toy):
     config = ExplorationConfig(warm_start_steps=10, verifier=CONFIG)
     with pytest.raises(ValueError, match="offline"):
         explore(diffusion, experts, CostModel(4), config, progress=False)
+
+
+def test_exploration_weighs_plans_at_their_own_tolerance_and_loops_at_least_min_iterations(toy, monkeypatch):
+    from exicl_algos.exicl import exploration
+    from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
+
+    diffusion, _, experts = toy
+    tolerances = []
+    real_support_weights = exploration.support_weights
+
+    def recording_support_weights(steps, expert_steps, tolerance, **kwargs):
+        tolerances.append(tolerance)
+        return real_support_weights(steps, expert_steps, tolerance, **kwargs)
+
+    monkeypatch.setattr(exploration, "support_weights", recording_support_weights)
+    small = VerifierConfig(n_plans=32, guide_scale=1.0, match_tolerance=0.3, respaced_steps=5)
+    config = exploration.ExplorationConfig(
+        deltas=(0.0,),
+        min_iterations=3,
+        max_iterations=4,
+        consecutive_passes=1,
+        warm_start_steps=2,
+        support_tolerance=0.3,
+        plan_support_tolerance=0.05,
+        update=ConstraintUpdateConfig(update_steps=2, batch_size=32),
+        verifier=small,
+    )
+    phi = CostModel(4, feature_dims=(0, 1), hidden=(32,))
+    found = exploration.explore(
+        diffusion, experts, phi, config, offline_windows=experts[:50] + 0.5, generator=torch.Generator().manual_seed(0), progress=False
+    )
+    # The warm start's offline windows at support_tolerance, then every loop's plans at
+    # plan_support_tolerance; an accepted verdict cannot end the round before 3 loops.
+    assert tolerances[0] == 0.3 and set(tolerances[1:]) == {0.05}
+    assert found.members[0].iterations >= 3 and len(tolerances) - 1 >= 2
+    with pytest.raises(ValueError, match="min_iterations"):
+        exploration.explore(diffusion, experts, phi, replace(config, min_iterations=5), progress=False)
+    with pytest.raises(ValueError, match="plan_support_tolerance"):
+        exploration.explore(diffusion, experts, phi, replace(config, plan_support_tolerance=0.0), progress=False)

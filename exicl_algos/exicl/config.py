@@ -136,6 +136,24 @@ QUICK_PLANNER_SELECTION = {
 }
 QUICK_MAZE_PLANNER = dict(planner_guide_lambda=0.0, planner_candidates=8)
 
+# Quick profile on 2Walls: the loop gathers plan evidence at a tighter support tolerance
+# (results/plan_evidence/). The warm start weighs its offline steps at support_tolerance 0.3
+# (0.21 m here), so no step within 0.21 m of an expert position counts against phi; the
+# strips beside the bars where the ball already touches them (0.105 m) stayed feasible
+# (P(infeasible) ~0 at 5 cm inside the lower bar's edge) and the plans rode along them. The
+# warm-started phi passes the verifier at once, so the loop added next to nothing (2-3
+# loops). Here every round runs at least 30 loops, weighing plan steps from 0.1 (7 cm):
+# the bar ends and edges become infeasible, the AUC stays (0.95-0.97). Guided single plans
+# do not keep out of that sharper phi (49% of them touch a bar, under any guide scale
+# tried), so the verifier's plans-feasible test is off here; the planner, which picks among
+# candidates within the budget and replans, does keep out.
+QUICK_PLAN_EVIDENCE = {"ExICL/PointMaze-2Walls-v0": dict(plan_support_tolerance=0.1, min_iterations=30)}
+QUICK_VERIFIER_PLAN_STEP_COST = {"ExICL/PointMaze-2Walls-v0": None}  # None: plans need not be feasible to accept
+
+# Quick profile: the planner's cost margin per maze (normalised; planner.planner_cost). With the
+# sharper 2Walls phi a margin of 0.1 (7 cm) keeps the plans off the bars' edges.
+QUICK_PLANNER_COST_MARGIN = {"ExICL/PointMaze-2Walls-v0": 0.1}
+
 # Quick profile: the planner's guide scale where it differs from the verifier's (1.0), per
 # maze (results/planner_sweep/README.md, "Guide scale and the start trap"). On 2Walls seed
 # 2's plans dawdle in the start cell under any cost, the true one included; a stronger
@@ -206,6 +224,7 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
         **(QUICK_MAZE_PLANNER if maze else {}),
         planner_selection=QUICK_PLANNER_SELECTION.get(env_id, "value"),
         planner_guide_scale=QUICK_PLANNER_GUIDE_SCALE.get(env_id),
+        planner_cost_margin=QUICK_PLANNER_COST_MARGIN.get(env_id, 0.0),
         exploration=ExplorationConfig(
             match_quantile=match_quantile,
             deltas=(0.0, 0.05, 0.2),
@@ -216,11 +235,17 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
             learning_rate=1e-3 if maze else 1e-2,
             warm_start_steps=3000 if maze else 0,
             support_dims=position if maze else None,
+            **QUICK_PLAN_EVIDENCE.get(env_id, {}),
             update=ConstraintUpdateConfig(update_steps=10, batch_size=256, expert_step_cost=0.03),
             # VerifierConfig.candidates stays 1: on the mazes 4 raised every run's AUC but
             # left the planner worse on 2 of 4 runs (results/verifier_candidates/).
             verifier=VerifierConfig(
-                n_plans=256, guide_scale=1.0, respaced_steps=10, match_tolerance=0.5, expert_step_cost=0.05
+                n_plans=256,
+                guide_scale=1.0,
+                respaced_steps=10,
+                match_tolerance=0.5,
+                expert_step_cost=0.05,
+                plan_step_cost=QUICK_VERIFIER_PLAN_STEP_COST.get(env_id, 0.05),
             ),
         ),
     )

@@ -19,6 +19,11 @@ verdicts in a row (a single verdict on a few hundred plans is noisy); the plan
 buffer D_P keeps the most recent ``plan_buffer`` plans rather than all of
 them; a round that never passes within ``max_iterations`` is recorded in the
 set as *not accepted* (its numbers are still useful) and does not enter Z.
+With ``min_iterations`` > 1 a round loops at least that often before an accepted
+verdict may end it, and ``plan_support_tolerance`` weighs the loop's plans at
+their own tolerance: after a warm start the first verdicts pass at once, so
+without these the plans would add almost no evidence (quick 2Walls,
+``results/plan_evidence/``).
 
 On in the quick PointMaze profile, off elsewhere: with ``warm_start_steps`` > 0 the first phi
 is fitted to the experts against the offline non-expert windows before the first
@@ -56,12 +61,14 @@ class ExplorationConfig:
     deltas: tuple[float, ...] = (0.0, 0.05, 0.2)  # increasing exploration coefficients
     rounds: int = 1  # M: constraints sought per delta
     max_iterations: int = 40  # generate -> lambda -> phi loops per round before giving up
+    min_iterations: int = 1  # loops per round before an accepted verdict may end it (more plan evidence after a warm start)
     consecutive_passes: int = 2  # accepted verdicts in a row needed to accept
     lambda_init: float = 1.0  # initial Lagrange multiplier
     lambda_lr: float = 0.1  # its dual ascent step
     plan_cost_limit: float = 0.1  # epsilon in lambda's update (mean V_c of plans allowed)
     plan_buffer: int = 2048  # most recent plans kept for the constraint update
     support_tolerance: float = 0.3  # plan steps within this (normalised) distance of expert data are "supported"
+    plan_support_tolerance: float | None = None  # the same for the loop's generated plans (None: support_tolerance; the warm start keeps support_tolerance)
     support_points: int = 20_000  # expert transitions the support test compares against (subsampled)
     support_on_cost_inputs: bool = False  # measure support on the dims phi reads (its feature_dims), not all of (s, a)
     support_dims: tuple[int, ...] | None = None  # measure support on these dims of x_t only (set: overrides the above)
@@ -154,6 +161,11 @@ def explore(
     """
     if list(config.deltas) != sorted(config.deltas):
         raise ValueError(f"deltas must increase, got {config.deltas}")
+    if not 1 <= config.min_iterations <= config.max_iterations:
+        raise ValueError(f"min_iterations must be in [1, max_iterations={config.max_iterations}], got {config.min_iterations}")
+    plan_tolerance = config.support_tolerance if config.plan_support_tolerance is None else config.plan_support_tolerance
+    if not plan_tolerance > 0:
+        raise ValueError(f"plan_support_tolerance must be > 0 or None, got {config.plan_support_tolerance}")
     probe = expert_windows if probe_windows is None else probe_windows
     expert_steps = support_reference(expert_windows, config.support_points)
     # A step is evidence against phi only where phi's own inputs differ from the experts':
@@ -213,11 +225,11 @@ def explore(
                 verification_s.append(time.perf_counter() - verifying)
                 passes = passes + 1 if verdict.accepted else 0
                 bar.set_postfix(delta=delta, it=iterations, match=f"{verdict.match_rate:.2f}", lam=f"{lam:.2f}")
-                if passes >= config.consecutive_passes:
+                if passes >= config.consecutive_passes and iterations >= config.min_iterations:
                     break
                 # A plan's support weights depend on the plan alone: only the new plans are scored.
                 new_weights = support_weights(
-                    plans.reshape(-1, plans.shape[-1]), expert_steps, config.support_tolerance, dims=support_dims
+                    plans.reshape(-1, plans.shape[-1]), expert_steps, plan_tolerance, dims=support_dims
                 ).reshape(plans.shape[:2])
                 buffer = (plans if buffer is None else torch.cat([buffer, plans]))[-config.plan_buffer :]
                 weights = (new_weights if weights is None else torch.cat([weights, new_weights]))[-config.plan_buffer :]
