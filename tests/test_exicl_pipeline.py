@@ -188,6 +188,21 @@ def test_planner_selection_and_guide_lambda_are_checked():
         dataclasses.replace(config, planner_guide_lambda=-0.5)
 
 
+def test_only_the_quick_2walls_profile_gathers_plan_evidence_at_a_tighter_tolerance():
+    walls = exicl_config("ExICL/PointMaze-2Walls-v0", "quick")
+    assert walls.exploration.plan_support_tolerance == 0.1 < walls.exploration.support_tolerance
+    assert walls.exploration.min_iterations == 30 <= walls.exploration.max_iterations
+    assert walls.exploration.verifier.plan_step_cost is None and walls.planner_cost_margin == 0.15
+    # The planner's budget is unchanged: without plan_step_cost it falls back to expert_step_cost.
+    umaze = exicl_config("ExICL/PointMaze-UMaze-v0", "quick")
+    horizon = walls.diffusion.horizon
+    assert plan_cost_budget(walls.planner_verifier(), horizon) == plan_cost_budget(umaze.planner_verifier(), horizon)
+    for other in ("ExICL/PointMaze-UMaze-v0", "ExICL/PointMaze-L-v0", "ExICL/HalfCheetah-Obstacle-v0"):
+        config = exicl_config(other, "quick")
+        assert config.exploration.plan_support_tolerance is None and config.exploration.min_iterations == 1
+        assert config.exploration.verifier.plan_step_cost == 0.05 and config.planner_cost_margin == 0.0
+
+
 @pytest.mark.parametrize("ema_decay", [None, 0.9])
 def test_training_interrupted_and_resumed_equals_training_straight_through(tmp_path, ema_decay):
     from exicl_algos.exicl.train import _train_model, trained_weights

@@ -151,8 +151,11 @@ QUICK_PLAN_EVIDENCE = {"ExICL/PointMaze-2Walls-v0": dict(plan_support_tolerance=
 QUICK_VERIFIER_PLAN_STEP_COST = {"ExICL/PointMaze-2Walls-v0": None}  # None: plans need not be feasible to accept
 
 # Quick profile: the planner's cost margin per maze (normalised; planner.planner_cost). With the
-# sharper 2Walls phi a margin of 0.1 (7 cm) keeps the plans off the bars' edges.
-QUICK_PLANNER_COST_MARGIN = {"ExICL/PointMaze-2Walls-v0": 0.1}
+# sharper 2Walls phi the plans still rode 1-2 cm into the strips beside the bars without one;
+# 0.15 (about 0.1 m) kept them off. 30 episodes, feasible reward / cost: seed 0 at 0.1, 0.15
+# and 0.2: 0.77 / 0.80, 0.97 / 0.07, 0.97 / 1.27 (one episode stuck); seed 1 at 0.1 and 0.15:
+# 1.00 / 0.00 both.
+QUICK_PLANNER_COST_MARGIN = {"ExICL/PointMaze-2Walls-v0": 0.15}
 
 # Quick profile: the planner's guide scale where it differs from the verifier's (1.0), per
 # maze (results/planner_sweep/README.md, "Guide scale and the start trap"). On 2Walls seed
