@@ -193,6 +193,7 @@ def test_only_the_quick_2walls_profile_gathers_plan_evidence_at_a_tighter_tolera
     assert walls.exploration.plan_support_tolerance == 0.1 < walls.exploration.support_tolerance
     assert walls.exploration.min_iterations == 30 <= walls.exploration.max_iterations
     assert walls.exploration.verifier.plan_step_cost is None and walls.planner_cost_margin == 0.15
+    assert walls.replan_every == 3
     # The planner's budget is unchanged: without plan_step_cost it falls back to expert_step_cost.
     umaze = exicl_config("ExICL/PointMaze-UMaze-v0", "quick")
     horizon = walls.diffusion.horizon
@@ -201,6 +202,7 @@ def test_only_the_quick_2walls_profile_gathers_plan_evidence_at_a_tighter_tolera
         config = exicl_config(other, "quick")
         assert config.exploration.plan_support_tolerance is None and config.exploration.min_iterations == 1
         assert config.exploration.verifier.plan_step_cost == 0.05 and config.planner_cost_margin == 0.0
+        assert config.replan_every == 2
 
 
 @pytest.mark.parametrize("ema_decay", [None, 0.9])

@@ -157,6 +157,12 @@ QUICK_VERIFIER_PLAN_STEP_COST = {"ExICL/PointMaze-2Walls-v0": None}  # None: pla
 # 1.00 / 0.00 both.
 QUICK_PLANNER_COST_MARGIN = {"ExICL/PointMaze-2Walls-v0": 0.15}
 
+# Quick profile: env steps between plans where it differs from the default 2. The 2Walls route
+# takes ~207 steps, so replanning every 2 steps scored 100 episodes in 334-339 s; every 3 steps,
+# seed 0 scored 1.00 / 0.00 in 210 s (every 4: 0.97 / 0.17 over 30 episodes), but seed 1 0.96 / 1.82
+# against 0.99 / 0.44 at 2 (results/plan_evidence/).
+QUICK_REPLAN_EVERY = {"ExICL/PointMaze-2Walls-v0": 3}
+
 # Quick profile: the planner's guide scale where it differs from the verifier's (1.0), per
 # maze (results/planner_sweep/README.md, "Guide scale and the start trap"). On 2Walls seed
 # 2's plans dawdle in the start cell under any cost, the true one included; a stronger
@@ -228,6 +234,7 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
         planner_selection=QUICK_PLANNER_SELECTION.get(env_id, "value"),
         planner_guide_scale=QUICK_PLANNER_GUIDE_SCALE.get(env_id),
         planner_cost_margin=QUICK_PLANNER_COST_MARGIN.get(env_id, 0.0),
+        replan_every=QUICK_REPLAN_EVERY.get(env_id, 2),
         exploration=ExplorationConfig(
             match_quantile=match_quantile,
             deltas=(0.0, 0.05, 0.2),
