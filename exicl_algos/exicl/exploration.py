@@ -79,6 +79,16 @@ class ExplorationConfig:
     update: ConstraintUpdateConfig = field(default_factory=ConstraintUpdateConfig)
     verifier: VerifierConfig = field(default_factory=VerifierConfig)
 
+    def __post_init__(self) -> None:
+        if not 1 <= self.min_iterations <= self.max_iterations:
+            raise ValueError(f"min_iterations must be in [1, max_iterations={self.max_iterations}], got {self.min_iterations}")
+        if self.plan_support_tolerance is not None and not self.plan_support_tolerance > 0:
+            raise ValueError(f"plan_support_tolerance must be > 0 or None, got {self.plan_support_tolerance}")
+
+    def plan_tolerance(self) -> float:
+        """The support tolerance the loop weighs its generated plans at."""
+        return self.support_tolerance if self.plan_support_tolerance is None else self.plan_support_tolerance
+
 
 def support_reference(expert_windows: torch.Tensor, support_points: int) -> torch.Tensor:
     """The expert steps the support test compares against: at most ``support_points`` of
@@ -161,11 +171,7 @@ def explore(
     """
     if list(config.deltas) != sorted(config.deltas):
         raise ValueError(f"deltas must increase, got {config.deltas}")
-    if not 1 <= config.min_iterations <= config.max_iterations:
-        raise ValueError(f"min_iterations must be in [1, max_iterations={config.max_iterations}], got {config.min_iterations}")
-    plan_tolerance = config.support_tolerance if config.plan_support_tolerance is None else config.plan_support_tolerance
-    if not plan_tolerance > 0:
-        raise ValueError(f"plan_support_tolerance must be > 0 or None, got {config.plan_support_tolerance}")
+    plan_tolerance = config.plan_tolerance()
     probe = expert_windows if probe_windows is None else probe_windows
     expert_steps = support_reference(expert_windows, config.support_points)
     # A step is evidence against phi only where phi's own inputs differ from the experts':
