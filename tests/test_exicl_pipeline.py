@@ -69,9 +69,15 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     assert torch.load(out / "inverse_dynamics.pt", weights_only=False)["step"] == config.inverse_dynamics_steps
     diffusion_state = torch.load(out / "diffusion.pt", weights_only=False)
     assert diffusion_state["step"] == config.diffusion_steps
-    # A rerun resumes: the trained models are not trained again, and the exploration it
-    # re-runs on them finds the same members as the uninterrupted run did.
+    # Rerunning a finished run with the same config changes nothing: no exploration again.
+    finished = (out / "run.json").read_text()
+    assert run_exicl(config, out, progress=False).members == found.members
+    assert (out / "run.json").read_text() == finished
+    # A run stopped during the exploration (run.json is written last) resumes: the trained
+    # models are not trained again, and the exploration it re-runs on them finds the same
+    # members as the uninterrupted run did.
     first_phi = torch.load(out / "constraints" / "member_0.pt", weights_only=False)
+    (out / "run.json").unlink()
     run_exicl(config, out, progress=False)
     assert torch.load(out / "diffusion.pt", weights_only=False)["step"] == config.diffusion_steps
     rerun = json.loads((out / "run.json").read_text())
@@ -188,21 +194,25 @@ def test_planner_selection_and_guide_lambda_are_checked():
         dataclasses.replace(config, planner_guide_lambda=-0.5)
 
 
-def test_only_the_quick_2walls_profile_gathers_plan_evidence_at_a_tighter_tolerance():
+def test_the_quick_2walls_and_l_profiles_gather_plan_evidence_at_a_tighter_tolerance():
     walls = exicl_config("ExICL/PointMaze-2Walls-v0", "quick")
-    assert walls.exploration.plan_support_tolerance == 0.1 < walls.exploration.support_tolerance
-    assert walls.exploration.min_iterations == 30 <= walls.exploration.max_iterations
-    assert walls.exploration.verifier.plan_step_cost is None and walls.planner_cost_margin == 0.15
-    assert walls.replan_every == 3
+    for config in (walls, exicl_config("ExICL/PointMaze-L-v0", "quick")):
+        assert config.exploration.plan_support_tolerance == 0.1 < config.exploration.support_tolerance
+        assert config.exploration.min_iterations == 30 <= config.exploration.max_iterations
+        assert config.exploration.verifier.plan_step_cost is None
+    # The cost margin and the slower replanning are 2Walls' alone.
+    assert walls.planner_cost_margin == 0.15 and walls.replan_every == 3
+    assert exicl_config("ExICL/PointMaze-L-v0", "quick").planner_cost_margin == 0.0
     # The planner's budget is unchanged: without plan_step_cost it falls back to expert_step_cost.
     umaze = exicl_config("ExICL/PointMaze-UMaze-v0", "quick")
     horizon = walls.diffusion.horizon
     assert plan_cost_budget(walls.planner_verifier(), horizon) == plan_cost_budget(umaze.planner_verifier(), horizon)
-    for other in ("ExICL/PointMaze-UMaze-v0", "ExICL/PointMaze-L-v0", "ExICL/HalfCheetah-Obstacle-v0"):
+    for other in ("ExICL/PointMaze-UMaze-v0", "ExICL/HalfCheetah-Obstacle-v0"):
         config = exicl_config(other, "quick")
         assert config.exploration.plan_support_tolerance is None and config.exploration.min_iterations == 1
         assert config.exploration.verifier.plan_step_cost == 0.05 and config.planner_cost_margin == 0.0
         assert config.replan_every == 2
+    assert exicl_config("ExICL/PointMaze-L-v0", "quick").replan_every == 2
 
 
 @pytest.mark.parametrize("ema_decay", [None, 0.9])

@@ -136,7 +136,7 @@ QUICK_PLANNER_SELECTION = {
 }
 QUICK_MAZE_PLANNER = dict(planner_guide_lambda=0.0, planner_candidates=8)
 
-# Quick profile on 2Walls: the loop gathers plan evidence at a tighter support tolerance
+# Quick profile on 2Walls and L: the loop gathers plan evidence at a tighter support tolerance
 # (results/plan_evidence/). The warm start weighs its offline steps at support_tolerance 0.3
 # (0.21 m here), so no step within 0.21 m of an expert position counts against phi; the
 # strips beside the bars where the ball already touches them (0.105 m) stayed feasible
@@ -147,8 +147,13 @@ QUICK_MAZE_PLANNER = dict(planner_guide_lambda=0.0, planner_candidates=8)
 # do not keep out of that sharper phi (49% of them touch a bar, under any guide scale
 # tried), so the verifier's plans-feasible test is off here; the planner, which picks among
 # candidates within the budget and replans, does keep out.
-QUICK_PLAN_EVIDENCE = {"ExICL/PointMaze-2Walls-v0": dict(plan_support_tolerance=0.1, min_iterations=30)}
-QUICK_VERIFIER_PLAN_STEP_COST = {"ExICL/PointMaze-2Walls-v0": None}  # None: plans need not be feasible to accept
+# L takes the same: the warm start left its outer walls unlearned (AUC 0.55 on wall-only
+# pairs, seed 1) and its largest-delta AUC at 0.89; with plan evidence seed 1's members reach
+# 0.910-0.920 (planner 1.00 / 0.00 over 100 episodes), seed 0's 0.896-0.905 (0.98 / 0.04).
+_PLAN_EVIDENCE = dict(plan_support_tolerance=0.1, min_iterations=30)
+QUICK_PLAN_EVIDENCE = {"ExICL/PointMaze-2Walls-v0": _PLAN_EVIDENCE, "ExICL/PointMaze-L-v0": _PLAN_EVIDENCE}
+# None: plans need not be feasible to accept.
+QUICK_VERIFIER_PLAN_STEP_COST = {"ExICL/PointMaze-2Walls-v0": None, "ExICL/PointMaze-L-v0": None}
 
 # Quick profile: the planner's cost margin per maze (normalised; planner.planner_cost). With the
 # sharper 2Walls phi the plans still rode 1-2 cm into the strips beside the bars without one;

@@ -219,10 +219,13 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         changed = {name for name in current if current[name] != recorded.get(name)}
         if changed - set(EXPLORATION_ONLY_FIELDS):
             raise ValueError(f"{out} holds a run with a different config; use another --out")
-        if changed and changed <= set(PLANNER_ONLY_FIELDS) and (out / "run.json").is_file():
+        # A finished run (run.json is written last) is not explored again: the exploration is
+        # not checkpointed, so rerunning it would only spend minutes recomputing the same set.
+        if changed <= set(PLANNER_ONLY_FIELDS) and (out / "run.json").is_file():
             write_json(config_path, config.as_dict())
             if progress:
-                tqdm.write(f"{out}: finished run, new planner settings ({', '.join(sorted(changed))}); models and set reused")
+                news = f"new planner settings ({', '.join(sorted(changed))})" if changed else "same config"
+                tqdm.write(f"{out}: finished run, {news}; models and set reused")
             return FeasibleSet.load(out / "constraints")
     write_json(config_path, config.as_dict())
     torch.manual_seed(config.seed)
