@@ -195,14 +195,14 @@ def test_planner_selection_and_guide_lambda_are_checked():
 
 
 def test_the_quick_2walls_and_l_profiles_gather_plan_evidence_at_a_tighter_tolerance():
-    walls = exicl_config("ExICL/PointMaze-2Walls-v0", "quick")
-    for config in (walls, exicl_config("ExICL/PointMaze-L-v0", "quick")):
+    walls, l_maze = exicl_config("ExICL/PointMaze-2Walls-v0", "quick"), exicl_config("ExICL/PointMaze-L-v0", "quick")
+    for config in (walls, l_maze):
         assert config.exploration.plan_support_tolerance == 0.1 < config.exploration.support_tolerance
         assert config.exploration.min_iterations == 30 <= config.exploration.max_iterations
         assert config.exploration.verifier.plan_step_cost is None
     # The cost margin and the slower replanning are 2Walls' alone.
     assert walls.planner_cost_margin == 0.15 and walls.replan_every == 3
-    assert exicl_config("ExICL/PointMaze-L-v0", "quick").planner_cost_margin == 0.0
+    assert l_maze.planner_cost_margin == 0.0 and l_maze.replan_every == 2
     # The planner's budget is unchanged: without plan_step_cost it falls back to expert_step_cost.
     umaze = exicl_config("ExICL/PointMaze-UMaze-v0", "quick")
     horizon = walls.diffusion.horizon
@@ -212,7 +212,6 @@ def test_the_quick_2walls_and_l_profiles_gather_plan_evidence_at_a_tighter_toler
         assert config.exploration.plan_support_tolerance is None and config.exploration.min_iterations == 1
         assert config.exploration.verifier.plan_step_cost == 0.05 and config.planner_cost_margin == 0.0
         assert config.replan_every == 2
-    assert exicl_config("ExICL/PointMaze-L-v0", "quick").replan_every == 2
 
 
 @pytest.mark.parametrize("ema_decay", [None, 0.9])
