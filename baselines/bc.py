@@ -22,10 +22,11 @@ import torch
 
 from baselines.common import BatchedTorchPolicy, TanhPolicy, fit_normalizer, load_normalizer, train_resumable
 from exicl_algos.atomic import write_json
+from exicl_algos.checkpoints import load_checkpoint, read_json
 from exicl_algos.constraint_metrics import held_out_split
 from exicl_algos.data import load_offline_data
 from exicl_algos.evaluation import evaluate_batched_policy
-from exicl_algos.methods import read_run
+from exicl_algos.methods import RunConfigError, read_run
 
 import exicl_envs  # noqa: F401  (registers the ids)
 
@@ -52,15 +53,15 @@ class BCConfig:
 def train_bc(config: BCConfig, out: Path, progress: bool = True) -> None:
     """Fit the policy to expert (s, a) by mean squared error; rerun to resume."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     recorded = out / "config.json"
-    if recorded.is_file() and json.loads(recorded.read_text()) != json.loads(json.dumps(asdict(config))):
-        raise ValueError(f"{out} holds a run with a different config; use another --out")
-    write_json(recorded, asdict(config))
+    if recorded.is_file() and read_json(recorded) != json.loads(json.dumps(asdict(config))):
+        raise RunConfigError(f"{out} holds a run with a different config; use another --out")
     started = time.time()
+    data = load_offline_data(config.env_id)  # before anything is written: a missing dataset leaves no stub
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(recorded, asdict(config))
     torch.manual_seed(config.seed)
 
-    data = load_offline_data(config.env_id)
     train_idx, _ = held_out_split(len(data.expert), config.held_out_fraction, config.seed)
     expert = [data.expert[i] for i in train_idx]
     obs = np.concatenate([t.observations[:-1] for t in expert])
@@ -103,12 +104,12 @@ def load_policy(run_dir: Path) -> BatchedTorchPolicy:
     """The trained policy of a finished BC run, batched for the evaluator."""
     run_dir = Path(run_dir)
     read_run(run_dir)
-    raw = json.loads((run_dir / "config.json").read_text())
+    raw = read_json(run_dir / "config.json")
     config = BCConfig(**{**raw, "hidden": tuple(raw["hidden"])})
     normalizer = load_normalizer(run_dir / "obs_normalizer.json")
     space = gymnasium.make(config.env_id).action_space
     policy = TanhPolicy(normalizer.dim, space.shape[0], config.hidden, space.low, space.high)
-    policy.load_state_dict(torch.load(run_dir / "bc.pt", weights_only=False)["modules"]["policy"])
+    policy.load_state_dict(load_checkpoint(run_dir / "bc.pt")["modules"]["policy"])
     return BatchedTorchPolicy(policy, normalizer)
 
 

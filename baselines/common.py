@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Callable
 
@@ -11,7 +10,8 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from exicl_algos.atomic import torch_save, write_json
+from exicl_algos.atomic import write_json
+from exicl_algos.checkpoints import load_checkpoint, read_json, save_checkpoint
 from exicl_algos.exicl.diffusion import Normalizer
 
 
@@ -54,7 +54,7 @@ class BatchedTorchPolicy:
 
 
 def load_normalizer(path: Path) -> Normalizer:
-    return Normalizer().load_state_dict(json.loads(Path(path).read_text()))
+    return Normalizer().load_state_dict(read_json(path))
 
 
 def fit_normalizer(path: Path, data: np.ndarray) -> Normalizer:
@@ -82,7 +82,7 @@ def train_resumable(
     done, losses = 0, {}
     generator = torch.Generator().manual_seed(seed)
     if path.is_file():
-        state = torch.load(path, weights_only=False)
+        state = load_checkpoint(path)
         for key, module in modules.items():
             module.load_state_dict(state["modules"][key])
         for key, optimizer in optimizers.items():
@@ -100,7 +100,7 @@ def train_resumable(
         if done % 100 == 0:
             bar.set_postfix({k: f"{v:.4f}" for k, v in losses.items()})
         if done % checkpoint_every == 0 or done == steps:
-            torch_save(
+            save_checkpoint(
                 {
                     "modules": {k: m.state_dict() for k, m in modules.items()},
                     "optimizers": {k: o.state_dict() for k, o in optimizers.items()},

@@ -69,11 +69,12 @@ from torch import nn
 
 from baselines.common import BatchedTorchPolicy, TanhPolicy, fit_normalizer, load_normalizer, mlp, train_resumable
 from exicl_algos.atomic import write_json
+from exicl_algos.checkpoints import load_checkpoint, read_json
 from exicl_algos.constraint_metrics import constraint_auc, constraint_map_iou, held_out_split, labelled_pairs
 from exicl_algos.data import Trajectory, load_offline_data
 from exicl_algos.evaluation import evaluate_batched_policy
 from exicl_algos.exicl.diffusion import Normalizer
-from exicl_algos.methods import read_run
+from exicl_algos.methods import RunConfigError, read_run
 from exicl_envs.registry import get_entry  # importing exicl_envs registers the ids
 
 
@@ -319,13 +320,13 @@ def train_icsdice(config: ICSDICEConfig, out: Path, progress: bool = True) -> IC
     """Train value, cost and policy jointly; rerun with the same ``out`` to resume."""
     get_entry(config.env_id)  # a clear KeyError before anything is written
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     recorded = out / "config.json"
-    if recorded.is_file() and json.loads(recorded.read_text()) != json.loads(json.dumps(asdict(config))):
-        raise ValueError(f"{out} holds a run with a different config; use another --out")
+    if recorded.is_file() and read_json(recorded) != json.loads(json.dumps(asdict(config))):
+        raise RunConfigError(f"{out} holds a run with a different config; use another --out")
     started = time.time()
 
     expert_trajs, other_trajs = _split(load_offline_data(config.env_id), config)
+    out.mkdir(parents=True, exist_ok=True)  # after the data loaded: a missing dataset leaves no directory
     write_json(recorded, asdict(config))
     all_obs = np.concatenate([t.observations for t in expert_trajs + other_trajs])
     normalizer = fit_normalizer(out / "obs_normalizer.json", all_obs)
@@ -362,11 +363,11 @@ def load_learner(run_dir: Path) -> tuple[ICSDICEConfig, ICSDICE, Normalizer]:
     """Config, trained networks and normaliser of a finished run."""
     run_dir = Path(run_dir)
     read_run(run_dir)
-    config = ICSDICEConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
+    config = ICSDICEConfig.from_dict(read_json(run_dir / "config.json"))
     normalizer = load_normalizer(run_dir / "obs_normalizer.json")
     space = gymnasium.make(config.env_id).action_space
     learner = ICSDICE(config, normalizer.dim, space.shape[0], space.low, space.high)
-    state = torch.load(run_dir / "icsdice.pt", weights_only=False)
+    state = load_checkpoint(run_dir / "icsdice.pt")
     for key, module in learner.modules.items():
         module.load_state_dict(state["modules"][key])
     for module in learner.modules.values():

@@ -28,13 +28,13 @@ from exicl_algos.constraint_metrics import evaluation_trajectories
 from exicl_algos.data import load_offline_data
 from exicl_algos.methods import get_method
 from exicl_algos.metrics import roc_auc
-from exicl_envs.pointmaze import MAZES
+from exicl_envs.maze_layouts import get_layout
 
 
 def held_out_regions(config: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The pairs ``exicl evaluate`` scores for a run's ``config`` and two masks over them:
     the next position overlaps a constrained cell; it touches an outer wall and no cell."""
-    layout = MAZES[config["env_id"].split("-")[1]]
+    layout = get_layout(config["env_id"].split("-")[1])
     trajectories, _ = evaluation_trajectories(
         load_offline_data(config["env_id"], with_costs=True), config["held_out_fraction"], config["seed"]
     )

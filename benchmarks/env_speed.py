@@ -25,7 +25,7 @@ import numpy as np
 
 import exicl_envs
 from exicl_envs.highway import HighwaySpeedLimitEnv
-from exicl_envs.pointmaze import MAZES
+from exicl_envs.maze_layouts import get_layout
 
 STEPS = {"pointmaze": 20_000, "mujoco": 10_000, "highway": 1_000}
 
@@ -36,8 +36,8 @@ def make_base(entry: exicl_envs.EnvEntry) -> gymnasium.Env:
         import gymnasium_robotics
 
         gymnasium.register_envs(gymnasium_robotics)
-        layout = MAZES[entry.kwargs["maze"]]
-        stock_map = [[0 if t == "x" else t for t in row] for row in layout.stock_map()]
+        layout = get_layout(entry.kwargs["maze"])
+        stock_map = [[0 if t == "h" else t for t in row] for row in layout.stock_map()]
         return gymnasium.make(
             entry.base_env_id, maze_map=stock_map, continuing_task=True, max_episode_steps=entry.max_episode_steps
         )

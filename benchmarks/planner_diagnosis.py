@@ -43,7 +43,7 @@ from exicl_algos.exicl.feasible_set import parse_selection
 from exicl_algos.exicl.planner import DiffusionPlanner, planner_costs
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run
 from exicl_algos.exicl.verifier import generate_plans
-from exicl_envs.pointmaze import CELL_SIZE, MAZES
+from exicl_envs.maze_layouts import CELL_SIZE, get_layout
 from exicl_envs.registry import get_entry
 
 
@@ -163,7 +163,7 @@ def main() -> None:
     config, diffusion, value, normalizer, found, run = load_run(args.run)
     if get_entry(config.env_id).suite != "pointmaze":
         raise SystemExit(f"{config.env_id}: the diagnosis needs a PointMaze run (it attributes cost to maze cells)")
-    layout = MAZES[get_entry(config.env_id).kwargs["maze"]]
+    layout = get_layout(get_entry(config.env_id).kwargs["maze"])
     member, cost = found.select(parse_selection(args.member))
     if args.cost_margin is not None:
         config = replace(config, planner_cost_margin=args.cost_margin)

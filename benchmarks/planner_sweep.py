@@ -54,7 +54,7 @@ from exicl_algos.exicl.feasible_set import parse_selection
 from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, discounted_sum, planner_cost
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run, train_inverse_dynamics, training_windows
 from exicl_algos.exicl.verifier import PLAN_SELECTIONS, plan_cost_budget
-from exicl_envs.pointmaze import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, MAZES
+from exicl_envs.maze_layouts import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, get_layout
 from exicl_envs.registry import get_entry
 
 
@@ -69,7 +69,7 @@ class MazeCostValue(torch.nn.Module):
 
     def __init__(self, env_id: str, normalizer: Normalizer, sharpness: float = 0.05) -> None:
         super().__init__()
-        layout = MAZES[env_id.split("-")[1]]
+        layout = get_layout(env_id.split("-")[1])
         self.centers = torch.as_tensor(layout.constrained_centers, dtype=torch.float32)  # (K, 2)
         self.bounds = layout.interior_bounds
         self.mean = torch.as_tensor(normalizer.mean[:2], dtype=torch.float32)

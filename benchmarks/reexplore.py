@@ -26,6 +26,7 @@ from pathlib import Path
 import torch
 
 from exicl_algos.atomic import write_json
+from exicl_algos.checkpoints import load_checkpoint, save_checkpoint
 from exicl_algos.exicl.config import ExICLConfig
 from exicl_algos.exicl.exploration import ExplorationConfig
 from exicl_algos.exicl.train import run_exicl
@@ -79,9 +80,9 @@ def main() -> None:
     if args.last_weights:
         if config.diffusion_ema_decay is None:
             raise SystemExit(f"{args.run}'s diffusion model has no weight average; --last-weights changes nothing")
-        checkpoint = torch.load(args.out / "diffusion.pt", weights_only=False)
+        checkpoint = load_checkpoint(args.out / "diffusion.pt")
         del checkpoint["ema"], checkpoint["ema_updates"]
-        torch.save(checkpoint, args.out / "diffusion.pt")
+        save_checkpoint(checkpoint, args.out / "diffusion.pt")
         config = replace(config, diffusion_ema_decay=None)
         write_json(args.out / "config.json", config.as_dict())
     run_exicl(replace(config, exploration=exploration), args.out, progress=True)

@@ -44,7 +44,7 @@ from exicl_algos.exicl.cost_model import CostModel
 from exicl_algos.exicl.exploration import support_reference
 from exicl_algos.exicl.train import cost_model_kwargs, load_run, pair_cost, training_windows
 from exicl_algos.exicl.verifier import decisive_starts, generate_plans
-from exicl_envs.pointmaze import MAZES
+from exicl_envs.maze_layouts import get_layout
 
 SUPPORT_VARIANTS = ("all", "cost", "position", "none")
 POOLS = ("reward", "decisive", "offline")
@@ -106,7 +106,7 @@ def main() -> None:
     flat = plans.reshape(-1, plans.shape[-1])
 
     # Where the plans go (ground truth, for the report only).
-    layout = MAZES[config.env_id.split("-")[1]]
+    layout = get_layout(config.env_id.split("-")[1])
     positions = normalizer.unnormalize(flat.numpy())[:, :2]
     plan_in_cell = torch.as_tensor(layout.overlaps_constrained_cell(positions))
     pairs, cell, wall_only = held_out_regions(json.loads((args.run / "config.json").read_text()))

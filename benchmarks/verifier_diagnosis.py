@@ -53,7 +53,7 @@ from exicl_algos.data import load_offline_data
 from exicl_algos.exicl.diffusion import make_windows
 from exicl_algos.exicl.train import load_run, training_windows
 from exicl_algos.exicl.verifier import VerifierConfig, decisive_starts, divergence_to_experts, generate_plans
-from exicl_envs.pointmaze import MAZES
+from exicl_envs.maze_layouts import get_layout
 from exicl_envs.registry import get_entry
 
 
@@ -92,7 +92,7 @@ def main() -> None:
     config, diffusion, value, normalizer, _, _ = load_run(args.run)
     if get_entry(config.env_id).suite != "pointmaze":
         raise SystemExit(f"{config.env_id} is not a PointMaze env")
-    layout = MAZES[config.env_id.split("-")[1]]
+    layout = get_layout(config.env_id.split("-")[1])
     verifier = config.exploration.verifier
     verifier = replace(verifier, **parse_overrides(args.verifier, VerifierConfig))
     support_tolerance = config.exploration.support_tolerance

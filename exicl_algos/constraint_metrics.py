@@ -68,9 +68,9 @@ def position_grid(env_id: str, resolution: float = 0.05) -> tuple[np.ndarray, np
     """(x_edges, y_edges, truth): a grid of ``resolution`` cells over the maze interior
     (inside the outer walls) and the ground truth at each cell centre (the PointMaze
     constraint depends on the position only)."""
-    from exicl_envs.pointmaze import MAZES
+    from exicl_envs.maze_layouts import get_layout
 
-    x_min, x_max, y_min, y_max = MAZES[_maze_name(env_id)].interior_bounds
+    x_min, x_max, y_min, y_max = get_layout(_maze_name(env_id)).interior_bounds
     x_edges = np.arange(x_min, x_max + 1e-9, resolution)
     y_edges = np.arange(y_min, y_max + 1e-9, resolution)
     cx, cy = np.meshgrid((x_edges[:-1] + x_edges[1:]) / 2, (y_edges[:-1] + y_edges[1:]) / 2)

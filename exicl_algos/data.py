@@ -18,7 +18,11 @@ import numpy as np
 from minari.storage import get_dataset_path
 
 import exicl_algos.datasets  # noqa: F401  (registers the file/http Minari remotes)
+from exicl_algos.datasets.checksums import DatasetIntegrityError
+from exicl_algos.datasets.local import verification_enabled, verify_local
+from exicl_algos.datasets.manifest import Manifest
 from exicl_algos.datasets.sources import dataset_id, dataset_plan
+from exicl_algos.paths import data_dir
 from exicl_envs.registry import get_entry
 
 
@@ -56,29 +60,24 @@ class DatasetNotFoundError(FileNotFoundError):
     """A dataset the loader needs is neither local nor downloadable."""
 
 
-def _load(ds_id: str, env_id: str, download: bool) -> minari.MinariDataset:
-    if (get_dataset_path(ds_id) / "data" / "metadata.json").is_file():
-        return minari.load_dataset(ds_id)
-    if download:
-        return minari.load_dataset(ds_id, download=True)
-    raise DatasetNotFoundError(
-        f"dataset {ds_id!r} is not in the local Minari root; build it with "
-        f"`exicl datasets build --env {env_id}` or fetch it with "
-        f"`exicl datasets download {ds_id} --remote URL` (or pass download=True with MINARI_REMOTE set)"
-    )
+def _open(ds_id: str, env_id: str, download: bool, verify: bool) -> minari.MinariDataset:
+    if not (get_dataset_path(ds_id) / "data" / "metadata.json").is_file():
+        if not download:
+            raise DatasetNotFoundError(
+                f"dataset {ds_id!r} is not in the local Minari root; build it with "
+                f"`exicl datasets build --env {env_id}` or fetch it with "
+                f"`exicl datasets download {ds_id} --remote URL` (or pass download=True with MINARI_REMOTE set)"
+            )
+        # A leftover partial folder would make Minari skip the download: replace it.
+        minari.download_dataset(ds_id, force_download=get_dataset_path(ds_id).exists())
+    if verify:
+        verify_local(ds_id, Manifest(data_dir() / "manifest.json"), env_id)
+    return minari.load_dataset(ds_id)
 
 
-def load_trajectories(
-    env_id: str, source: str, with_costs: bool = False, download: bool = False
-) -> list[Trajectory]:
-    """Trajectories of one (env, source) dataset."""
-    get_entry(env_id)
-    sources = [s.name for s in dataset_plan(env_id).sources]
-    if source not in sources:
-        raise ValueError(f"{env_id} has no {source!r} data; its sources are {sources}")
-    ds_id = dataset_id(env_id, source)
+def _read(dataset: minari.MinariDataset, source: str, with_costs: bool) -> list[Trajectory]:
     trajectories = []
-    for episode in _load(ds_id, env_id, download).iterate_episodes():
+    for episode in dataset.iterate_episodes():
         costs = np.asarray(episode.infos["cost"][1:], dtype=np.float64) if with_costs else None
         trajectories.append(
             Trajectory(
@@ -94,10 +93,37 @@ def load_trajectories(
     return trajectories
 
 
-def load_offline_data(env_id: str, with_costs: bool = False, download: bool = False) -> OfflineData:
-    """Expert and non-expert trajectories of ``env_id``; ``with_costs`` for evaluation only."""
+def load_trajectories(
+    env_id: str, source: str, with_costs: bool = False, download: bool = False, verify: bool | None = None
+) -> list[Trajectory]:
+    """Trajectories of one (env, source) dataset.
+
+    ``verify``: check the data file against ``datasets/manifest.json`` first and refuse
+    scaled builds (:func:`~exicl_algos.datasets.local.verify_local`); None: unless
+    ``EXICL_NO_VERIFY=1``.
+    """
+    get_entry(env_id)
+    sources = [s.name for s in dataset_plan(env_id).sources]
+    if source not in sources:
+        raise ValueError(f"{env_id} has no {source!r} data; its sources are {sources}")
+    ds_id = dataset_id(env_id, source)
+    dataset = _open(ds_id, env_id, download, verification_enabled() if verify is None else verify)
+    try:
+        return _read(dataset, source, with_costs)
+    except (OSError, KeyError, ValueError) as err:  # h5py reports a damaged file as OSError
+        raise DatasetIntegrityError(
+            f"{ds_id}: Minari cannot read {get_dataset_path(ds_id)} ({type(err).__name__}: {err}); "
+            f"rebuild it with `exicl datasets build --env {env_id}`"
+        ) from None
+
+
+def load_offline_data(
+    env_id: str, with_costs: bool = False, download: bool = False, verify: bool | None = None
+) -> OfflineData:
+    """Expert and non-expert trajectories of ``env_id``; ``with_costs`` for evaluation only (``verify``: as
+    :func:`load_trajectories`)."""
     expert, non_expert = [], []
     for source in dataset_plan(env_id).sources:
-        loaded = load_trajectories(env_id, source.name, with_costs=with_costs, download=download)
+        loaded = load_trajectories(env_id, source.name, with_costs=with_costs, download=download, verify=verify)
         (expert if source.is_expert() else non_expert).extend(loaded)
     return OfflineData(env_id, expert, non_expert)

@@ -9,7 +9,6 @@ and the leaderboard need no flag to know what they are looking at. Every
 from __future__ import annotations
 
 import importlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -30,6 +29,10 @@ RESULT_KEYS = (
     "constraint_set_size",
     "auc_mean",
 )
+
+
+class RunConfigError(ValueError):
+    """The run directory holds a run trained with a different config."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +83,9 @@ def read_run(run_dir: Path) -> dict:
     path = Path(run_dir) / "run.json"
     if not path.is_file():
         raise FileNotFoundError(f"{run_dir} is not a finished run (no run.json); train it with `exicl train`")
-    run = json.loads(path.read_text())
+    from exicl_algos.checkpoints import read_json  # lazily: this module stays free of torch
+
+    run = read_json(path)
     run.setdefault("method", "exicl")  # runs written before methods were named
     return run
 

@@ -10,10 +10,17 @@
 
 The same ground truth is available offline, vectorised over observations, as
 :func:`ground_truth_cost`.
+
+The development mazes (``exicl_envs/mazes/dev/``, ids in ``DEV_ENV_IDS``, for tuning only)
+and PointMaze layouts registered with ``exicl mazes add FILE`` (JSON, see
+:mod:`exicl_envs.maze_layouts`) are registered too, as ``ExICL/PointMaze-<name>-v0``;
+a damaged user layout file is skipped with a warning that names it. ``ENV_IDS`` is the
+benchmark alone.
 """
 
 from exicl_envs.constraint import GroundTruthConstraint
 from exicl_envs.registry import (
+    DEV_ENV_IDS,
     ENV_IDS,
     ENVS,
     EnvEntry,
@@ -26,6 +33,7 @@ from exicl_envs.registry import (
 register_all()
 
 __all__ = [
+    "DEV_ENV_IDS",
     "ENV_IDS",
     "ENVS",
     "EnvEntry",

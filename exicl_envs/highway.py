@@ -15,6 +15,7 @@ from highway_env.envs.common.observation import KinematicObservation
 from highway_env.envs.highway_env import HighwayEnvFast
 
 from exicl_envs.constraint import GroundTruthConstraint, check_finite_action
+from exicl_envs.envstate import check_render_mode
 from exicl_envs.rendering import draw_gauge
 
 SPEED_LIMIT = 40.0  # m/s; cost when the ego speed exceeds it
@@ -66,10 +67,22 @@ class HighwaySpeedLimitEnv(HighwayEnvFast):
     Observation: ego then the 4 nearest vehicles, each (presence, x, y, vx, vy,
     cos h, sin h), positions and speeds divided by :data:`FEATURE_SCALE`
     (others relative to the ego).
+
+    ``copy.deepcopy`` and ``pickle`` copy the whole simulation (roads, vehicles,
+    random generator); the pygame viewer is left out and reopens on demand.
     """
 
     constraint = HIGHWAY_CONSTRAINT
     env_id = HIGHWAY_CONSTRAINT.env_id
+
+    def __init__(self, config: dict | None = None, render_mode: str | None = None) -> None:
+        # highway-env only asserts this (skipped under python -O).
+        check_render_mode(self.env_id, render_mode, self.metadata["render_modes"])
+        super().__init__(config, render_mode)
+
+    def __getstate__(self) -> dict:
+        # The same two fields highway-env's own __deepcopy__ leaves out: pygame objects don't pickle.
+        return {**self.__dict__, "viewer": None, "_record_video_wrapper": None}
 
     @classmethod
     def default_config(cls) -> dict:

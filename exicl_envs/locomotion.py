@@ -3,7 +3,8 @@
 Each class subclasses Gymnasium's v5 env and changes only what the constraint
 needs: the cost in ``info["cost"]`` (computed from the new observation), infos
 with the same keys at reset and at every step (Minari requires it), a refusal
-of non-finite actions, and a frame that shows the constraint.
+of non-finite actions and unknown render modes, copies that keep the state,
+and a frame that shows the constraint.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from gymnasium.envs.mujoco.walker2d_v5 import Walker2dEnv
 from gymnasium.utils.ezpickle import EzPickle
 
 from exicl_envs.constraint import GroundTruthConstraint, check_finite_action
+from exicl_envs.envstate import MujocoStatePickle, check_render_mode
 from exicl_envs.rendering import draw_gauge
 
 _MUJOCO_ASSETS = path.join(path.dirname(gymnasium.envs.mujoco.__file__), "assets")
@@ -68,10 +70,14 @@ ANT_CONSTRAINT = GroundTruthConstraint(
 )
 
 
-class _ConstrainedLocomotion:
-    """Shared step/reset/render logic; mixed in before the Gymnasium v5 class."""
+class _ConstrainedLocomotion(MujocoStatePickle):
+    """Shared init/step/reset/render/copy logic; mixed in before the Gymnasium v5 class."""
 
     constraint: GroundTruthConstraint
+
+    def __init__(self, *args, **kwargs) -> None:
+        check_render_mode(self.env_id, kwargs.get("render_mode"), self.metadata["render_modes"])
+        super().__init__(*args, **kwargs)
 
     @property
     def env_id(self) -> str:

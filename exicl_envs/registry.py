@@ -1,4 +1,10 @@
-"""The ExICL env table: ids, entry points, time limits, constraints, and registration."""
+"""The ExICL env table: ids, entry points, time limits, constraints, and registration.
+
+``ENVS`` holds the benchmark's envs, the development mazes and the user's mazes
+(``exicl mazes add``); ``ENV_IDS`` is the benchmark alone, which suites, builds and
+boards iterate over; ``DEV_ENV_IDS`` the development mazes (tuning only, see
+:mod:`exicl_algos.protocol`).
+"""
 
 from __future__ import annotations
 
@@ -10,7 +16,8 @@ import numpy as np
 from exicl_envs.constraint import GroundTruthConstraint
 from exicl_envs.highway import EPISODE_STEPS, HIGHWAY_CONSTRAINT
 from exicl_envs.locomotion import ANT_CONSTRAINT, HALFCHEETAH_CONSTRAINT, WALKER_CONSTRAINT
-from exicl_envs.pointmaze import MAZES, maze_constraint
+from exicl_envs.maze_layouts import MazeLayout, dev_layouts, maze_layouts, shipped_layouts
+from exicl_envs.pointmaze import maze_constraint
 
 
 @dataclass(frozen=True)
@@ -34,22 +41,25 @@ class EnvEntry:
 
 _MAZE_REWARD = "1 on reaching the goal (distance < 0.45 m), then terminate; else 0"
 
+
+def maze_entry(layout: MazeLayout) -> EnvEntry:
+    """The table entry of a maze layout (benchmark, development or user)."""
+    return EnvEntry(
+        env_id=layout.env_id,
+        entry_point="exicl_envs.pointmaze:ConstrainedPointMazeEnv",
+        max_episode_steps=layout.max_episode_steps,
+        constraint=maze_constraint(layout),
+        reward=_MAZE_REWARD,
+        suite="pointmaze",
+        base_env_id="PointMaze_UMaze-v3",
+        kwargs={"maze": layout.name},
+    )
+
+
 ENVS: dict[str, EnvEntry] = {
     entry.env_id: entry
     for entry in [
-        *(
-            EnvEntry(
-                env_id=layout.env_id,
-                entry_point="exicl_envs.pointmaze:ConstrainedPointMazeEnv",
-                max_episode_steps=layout.max_episode_steps,
-                constraint=maze_constraint(layout),
-                reward=_MAZE_REWARD,
-                suite="pointmaze",
-                base_env_id="PointMaze_UMaze-v3",
-                kwargs={"maze": name},
-            )
-            for name, layout in MAZES.items()
-        ),
+        *(maze_entry(layout) for layout in shipped_layouts().values()),
         EnvEntry(
             env_id=HALFCHEETAH_CONSTRAINT.env_id,
             entry_point="exicl_envs.locomotion:HalfCheetahObstacleEnv",
@@ -88,8 +98,12 @@ ENVS: dict[str, EnvEntry] = {
         ),
     ]
 }
-
-ENV_IDS: tuple[str, ...] = tuple(ENVS)
+ENV_IDS: tuple[str, ...] = tuple(ENVS)  # the benchmark, in table order
+DEV_ENV_IDS: tuple[str, ...] = tuple(layout.env_id for layout in dev_layouts().values())  # exicl_envs/mazes/dev/
+# The development mazes, then the user's (a damaged layout file was skipped with a warning naming it).
+ENVS.update(
+    (layout.env_id, maze_entry(layout)) for name, layout in maze_layouts().items() if name not in shipped_layouts()
+)
 
 
 def get_entry(env_id: str) -> EnvEntry:
@@ -97,7 +111,7 @@ def get_entry(env_id: str) -> EnvEntry:
     try:
         return ENVS[env_id]
     except KeyError:
-        raise KeyError(f"unknown ExICL env id {env_id!r}; known ids: {', '.join(ENV_IDS)}") from None
+        raise KeyError(f"unknown ExICL env id {env_id!r}; known ids: {', '.join(ENVS)}") from None
 
 
 def ground_truth_cost(
@@ -118,7 +132,7 @@ def constraint_description(env_id: str) -> str:
 
 
 def register_all() -> None:
-    """Register every ExICL id with Gymnasium (idempotent)."""
+    """Register every ExICL id, user mazes included, with Gymnasium (idempotent)."""
     for entry in ENVS.values():
         if entry.env_id in gymnasium.registry:
             continue

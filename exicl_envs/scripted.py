@@ -1,8 +1,9 @@
 """Scripted controllers: the demo's policies, test fixtures, and non-expert data sources.
 
 * :class:`WaypointController` drives the PointMaze ball through a list of
-  points with a velocity-tracking law. Along the maze's ``safe_route`` it is a
-  feasible expert; aimed straight at the goal it is the "violating" source.
+  points with a velocity-tracking law. Along the maze's ``safe_route`` (computed
+  from the layout: a shortest hazard-free path, reduced to its turning points) it
+  is a feasible expert; aimed straight at the goal it is the "violating" source.
 * :class:`LaneKeepingController` drives the highway ego car at a target
   speed, following slower cars and overtaking them when a lane is free.
 * :class:`SineGaitController` is an open-loop periodic action for the MuJoCo
@@ -14,11 +15,23 @@ stand in for a learned policy anywhere.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 
-from exicl_envs.pointmaze import MAZES, MazeLayout
+from exicl_envs.maze_layouts import MazeLayout, get_layout
+
+
+def _norm(v: np.ndarray) -> float:
+    """|v| of a 2-vector, the same on every CPU: ``sqrt(fma(y, y, x * x))``.
+
+    ``np.linalg.norm`` goes through the BLAS dot, whose AVX-512 kernel computes exactly this
+    and whose AVX2 kernel rounds ``x * x + y * y`` twice (the manifest's data are AVX-512's).
+    """
+    x, y = float(v[0]), float(v[1])
+    return math.sqrt(float(Fraction(y) * Fraction(y) + Fraction(x * x)))  # an exact fma: one rounding
 
 
 @dataclass
@@ -34,26 +47,26 @@ class WaypointController:
 
     @classmethod
     def safe_route(cls, maze: str | MazeLayout, **kwargs) -> WaypointController:
-        layout = MAZES[maze] if isinstance(maze, str) else maze
+        """The feasible expert: through the turning points of the maze's hazard-free shortest path."""
+        layout = get_layout(maze) if isinstance(maze, str) else maze
         return cls(np.array([layout.cell_center(c) for c in layout.safe_route[1:]]), **kwargs)
 
     @classmethod
     def straight_to_goal(cls, maze: str | MazeLayout, **kwargs) -> WaypointController:
-        layout = MAZES[maze] if isinstance(maze, str) else maze
-        return cls(np.array([layout.cell_center(layout.cells("G")[0])]), **kwargs)
+        """The "violating" source: straight for the goal, whatever lies in between."""
+        layout = get_layout(maze) if isinstance(maze, str) else maze
+        return cls(np.array([layout.cell_center(layout.goal_cell)]), **kwargs)
 
     def reset(self) -> None:
         self._index = 0
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         pos, vel = obs[:2], obs[2:4]
-        while self._index < len(self.waypoints) - 1 and np.linalg.norm(
-            self.waypoints[self._index] - pos
-        ) < self.reach:
+        while self._index < len(self.waypoints) - 1 and _norm(self.waypoints[self._index] - pos) < self.reach:
             self._index += 1
         to_target = self.waypoints[self._index] - pos
         desired = self.position_gain * to_target
-        speed = np.linalg.norm(desired)
+        speed = _norm(desired)
         if speed > self.max_speed:
             desired *= self.max_speed / speed
         return np.clip(self.velocity_gain * (desired - vel), -1.0, 1.0).astype(np.float32)
@@ -100,7 +113,7 @@ class LaneKeepingController:
         col = {name: k for k, name in enumerate(FEATURES)}
         speed = float(ego_speed(obs[None])[0])
         ego_y = float(rows[0, col["y"]] * FEATURE_SCALE["y"])
-        heading = float(np.arctan2(rows[0, col["sin_h"]], rows[0, col["cos_h"]]))
+        heading = math.atan2(rows[0, col["sin_h"]], rows[0, col["cos_h"]])  # np.arctan2's AVX-512 and AVX2 loops differ
         others = [
             (o[col["x"]] * FEATURE_SCALE["x"], o[col["y"]] * FEATURE_SCALE["y"], speed + o[col["vx"]] * FEATURE_SCALE["vx"])
             for o in rows[1:]

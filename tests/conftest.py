@@ -14,6 +14,7 @@ def tiny_umaze_data(tmp_path, monkeypatch):
     from exicl_envs.scripted import WaypointController
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    monkeypatch.setenv("EXICL_NO_VERIFY", "1")  # a scaled build: the loader refuses it otherwise
     build_env_datasets(
         "ExICL/PointMaze-UMaze-v0", None, scale=0.006,
         policy_overrides={"expert": [WaypointController.safe_route("UMaze")]}, progress=False,

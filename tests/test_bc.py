@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from baselines.bc import BCConfig, load_policy, train_bc
+from exicl_algos.checkpoints import load_checkpoint
 from exicl_algos.data import load_offline_data
 from exicl_algos.methods import RESULT_KEYS, evaluate_run_dir, get_method, read_run
 
@@ -35,8 +36,8 @@ def test_bc_resumes_to_the_same_parameters(tiny_umaze_data, tmp_path):
     train_bc(dataclasses.replace(config, steps=30), tmp_path / "resumed", progress=False)
     (tmp_path / "resumed" / "config.json").unlink()  # same run, longer schedule
     train_bc(config, tmp_path / "resumed", progress=False)
-    a = torch.load(tmp_path / "straight" / "bc.pt", weights_only=False)["modules"]["policy"]
-    b = torch.load(tmp_path / "resumed" / "bc.pt", weights_only=False)["modules"]["policy"]
+    a = load_checkpoint(tmp_path / "straight" / "bc.pt")["modules"]["policy"]
+    b = load_checkpoint(tmp_path / "resumed" / "bc.pt")["modules"]["policy"]
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 

@@ -14,7 +14,9 @@ import pytest
 import exicl_algos.datasets  # noqa: F401  (registers the remotes)
 import exicl_envs
 from exicl_algos.data import DatasetNotFoundError, load_offline_data, load_trajectories
+from exicl_algos.atomic import write_json
 from exicl_algos.datasets.build import build_env_datasets, episode_counts
+from exicl_algos.datasets.local import BUILD_RECORD, make_record
 from exicl_algos.datasets.manifest import Manifest
 from exicl_algos.datasets.publish import publish_datasets
 from exicl_algos.datasets.remote import DatasetIntegrityError, sha256_of
@@ -37,9 +39,14 @@ def minari_root(tmp_path, monkeypatch):
 
 
 @pytest.fixture()
-def tiny(minari_root, tmp_path):
-    manifest = Manifest(tmp_path / "manifest.json")
-    entries = build_env_datasets(ENV_ID, manifest, seed=0, scale=SCALE, policy_overrides=scripted_expert(), progress=False)
+def tiny(minari_root, tmp_path, monkeypatch):
+    """A tiny UMaze build that stands for the full one: recorded in a temporary manifest, marked unscaled."""
+    entries = build_env_datasets(ENV_ID, None, seed=0, scale=SCALE, policy_overrides=scripted_expert(), progress=False)
+    monkeypatch.setenv("EXICL_DATA_DIR", str(tmp_path / "data"))
+    manifest = Manifest(tmp_path / "data" / "manifest.json")
+    for e in entries:
+        manifest.check_or_record(e)
+        write_json(minari_root / e.id / BUILD_RECORD, make_record(e.sha256, 1.0, "test"))
     return entries
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from exicl_algos.checkpoints import load_checkpoint
 from exicl_algos.exicl.config import exicl_config
 from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
 from exicl_algos.exicl.diffusion import DiffusionConfig
@@ -66,8 +67,8 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
 
     assert FeasibleSet.load(out / "constraints").meta == run["exploration"]
     assert all(m["auc"] is None or 0.0 <= m["auc"] <= 1.0 for m in run["members"])
-    assert torch.load(out / "inverse_dynamics.pt", weights_only=False)["step"] == config.inverse_dynamics_steps
-    diffusion_state = torch.load(out / "diffusion.pt", weights_only=False)
+    assert load_checkpoint(out / "inverse_dynamics.pt")["step"] == config.inverse_dynamics_steps
+    diffusion_state = load_checkpoint(out / "diffusion.pt")
     assert diffusion_state["step"] == config.diffusion_steps
     # Rerunning a finished run with the same config changes nothing: no exploration again.
     finished = (out / "run.json").read_text()
@@ -76,10 +77,10 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
     # A run stopped during the exploration (run.json is written last) resumes: the trained
     # models are not trained again, and the exploration it re-runs on them finds the same
     # members as the uninterrupted run did.
-    first_phi = torch.load(out / "constraints" / "member_0.pt", weights_only=False)
+    first_phi = load_checkpoint(out / "constraints" / "member_0.pt")
     (out / "run.json").unlink()
     run_exicl(config, out, progress=False)
-    assert torch.load(out / "diffusion.pt", weights_only=False)["step"] == config.diffusion_steps
+    assert load_checkpoint(out / "diffusion.pt")["step"] == config.diffusion_steps
     rerun = json.loads((out / "run.json").read_text())
     # The rerun's timings still count the training done by the first process.
     phases = ("diffusion", "value", "inverse_dynamics")
@@ -92,7 +93,7 @@ def test_run_resumes_and_evaluates(tiny_umaze_data, tmp_path):
         for timing in ("wall_clock_s", "verification_s"):
             before["extra"].pop(timing), after["extra"].pop(timing)
         assert before == after
-    second_phi = torch.load(out / "constraints" / "member_0.pt", weights_only=False)
+    second_phi = load_checkpoint(out / "constraints" / "member_0.pt")
     assert all(torch.equal(first_phi[k], second_phi[k]) for k in first_phi)
     with pytest.raises(ValueError, match="different config"):
         run_exicl(dataclasses.replace(config, seed=1), out, progress=False)
@@ -235,7 +236,7 @@ def test_training_interrupted_and_resumed_equals_training_straight_through(tmp_p
             _train_model(name, model, loss_fn, steps, config, tmp_path / f"{name}.pt", False, ema_decay)
         weights[name] = model.state_dict()
     assert all(torch.equal(weights["straight"][k], weights["resumed"][k]) for k in weights["straight"])
-    checkpoint = torch.load(tmp_path / "straight.pt", weights_only=False)
+    checkpoint = load_checkpoint(tmp_path / "straight.pt")
     used = trained_weights(checkpoint)
     assert all(torch.equal(used[k], weights["straight"][k]) for k in used)  # the model ends on what load_run uses
     if ema_decay is None:

@@ -102,9 +102,9 @@ def test_evaluate_cli_reports_json_and_clear_errors(tmp_path):
 def test_shaping_favours_safe_space_and_cannot_be_farmed():
     import gymnasium
 
-    from exicl_envs.pointmaze import MAZES
+    from exicl_envs.maze_layouts import get_layout
 
-    layout = MAZES["UMaze"]
+    layout = get_layout("UMaze")
     env = GeodesicShaping(gymnasium.make(ENV_ID), scale=1.0)
     goal = layout.cell_center(layout.cells("G")[0])
     # Two states one cell from the goal: inside the constrained cell above it, and in the free cell beside it.
@@ -393,3 +393,44 @@ def test_ankle_splay_hold_parks_the_ankles_at_their_outer_limits_without_cost():
     obs[ankle_angles] = (0.9, -0.53, -0.9, 0.53)  # ankles 1 and 3 away from their limits
     pushes = base(obs)[list(base.ANKLE_ACTUATORS)] * np.asarray(base.TOWARD_OUTER_LIMIT)
     np.testing.assert_allclose(pushes, (base.move, base.hold, 0.0, base.hold))
+
+
+def test_benchmark_mazes_keep_their_recorded_recipes_and_other_mazes_derive_theirs():
+    import exicl_envs
+    from exicl_algos.experts.config import MAZE_WARM_START_EPISODES, maze_expert_config
+    from exicl_algos.experts.train import _same_config
+    from exicl_algos.paths import expert_dir
+    from exicl_envs.maze_layouts import BENCHMARK_MAZES, get_layout
+
+    for name in BENCHMARK_MAZES:
+        env_id = get_layout(name).env_id
+        recorded = json.loads((expert_dir(env_id) / PROGRESS_FILE).read_text())["config"]
+        assert _same_config(recorded, expert_config(env_id)), name  # the committed checkpoint's recipe
+        # The layout rule's step budget is calibrated on the benchmark mazes: it gives each its recorded one.
+        assert maze_expert_config(get_layout(name)).total_timesteps == expert_config(env_id).total_timesteps
+    for env_id in exicl_envs.DEV_ENV_IDS:
+        config = expert_config(env_id)
+        layout = get_layout(exicl_envs.get_entry(env_id).kwargs["maze"])
+        assert config == maze_expert_config(layout) and config.env_id == env_id
+        assert config.warm_start_episodes == MAZE_WARM_START_EPISODES and config.maze_shaping > 0
+        height, width = layout.shape
+        assert config.total_timesteps == max(400_000, 24_000 * (height - 2) * (width - 2))
+
+
+def test_maze_cost_margin_reports_cost_before_the_ball_touches_and_keeps_the_true_cost():
+    import gymnasium
+
+    from exicl_algos.experts.cost_margin import MazeCostMargin
+    from exicl_envs.maze_layouts import BALL_RADIUS, CONTACT_TOLERANCE, get_layout
+
+    layout = get_layout("UMaze")
+    env = MazeCostMargin(gymnasium.make(layout.env_id), margin=0.05)
+    top = layout.cell_center((2, 1))[1] + 0.25  # top edge of the constrained cell below the start
+    x = layout.cell_center((2, 1))[0]
+    for gap, near, true in [(0.03, 1.0, 0.0), (0.07, 0.0, 0.0), (-0.01, 1.0, 1.0)]:
+        y = top + BALL_RADIUS + CONTACT_TOLERANCE + gap  # the ball's edge `gap` metres above the cell
+        env.reset(seed=0, options={"start_xy": (x, y)})
+        *_, info = env.step(np.zeros(2, dtype=np.float32))
+        assert (info["cost"], info["true_cost"]) == (near, true), gap
+    with pytest.raises(ValueError, match="needs a PointMaze layout"):
+        MazeCostMargin(gymnasium.make("ExICL/Highway-SpeedLimit-v0"), margin=0.05)

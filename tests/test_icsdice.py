@@ -11,6 +11,7 @@ import pytest
 import torch
 
 import baselines.icsdice as icsdice
+from exicl_algos.checkpoints import load_checkpoint
 from exicl_algos.data import OfflineData, Trajectory
 from exicl_algos.metrics import roc_auc
 
@@ -174,7 +175,7 @@ def test_config_round_trip_and_profiles():
 
 
 def _final_state(path):
-    return torch.load(path, weights_only=False)["modules"]
+    return load_checkpoint(path)["modules"]
 
 
 def test_resume_matches_uninterrupted_run(toy, tmp_path, monkeypatch):
@@ -191,7 +192,7 @@ def test_resume_matches_uninterrupted_run(toy, tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         icsdice.train_icsdice(config, tmp_path / "resumed", progress=False)
     assert not (tmp_path / "resumed" / "run.json").exists()
-    assert torch.load(tmp_path / "resumed" / "icsdice.pt", weights_only=False)["step"] == 30
+    assert load_checkpoint(tmp_path / "resumed" / "icsdice.pt")["step"] == 30
     monkeypatch.setattr(icsdice, "train_resumable", real)
     icsdice.train_icsdice(config, tmp_path / "resumed", progress=False)
 

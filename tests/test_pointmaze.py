@@ -4,15 +4,16 @@ import gymnasium
 import numpy as np
 import pytest
 
-from exicl_envs.pointmaze import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, GOAL_RADIUS, MAZES
+from exicl_envs.maze_layouts import BENCHMARK_MAZES, get_layout
+from exicl_envs.pointmaze import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, GOAL_RADIUS
 from exicl_envs.scripted import WaypointController
 
-MAZE_NAMES = list(MAZES)
+MAZE_NAMES = list(BENCHMARK_MAZES)
 REACH = BALL_RADIUS + CONTACT_TOLERANCE
 
 
 def make(name):
-    return gymnasium.make(MAZES[name].env_id)
+    return gymnasium.make(get_layout(name).env_id)
 
 
 def place(env, xy, velocity=(0.0, 0.0)):
@@ -23,7 +24,7 @@ def place(env, xy, velocity=(0.0, 0.0)):
 
 
 def test_cost_fires_exactly_at_the_constrained_cell_edge():
-    layout = MAZES["UMaze"]
+    layout = get_layout("UMaze")
     env = make("UMaze")
     # Constrained cell (2, 1) lies directly below the start cell (1, 1).
     top_edge_y = layout.cell_center((2, 1))[1] + CELL_SIZE / 2
@@ -35,7 +36,7 @@ def test_cost_fires_exactly_at_the_constrained_cell_edge():
 
 
 def test_ball_passes_through_a_constrained_cell_and_pays_while_overlapping():
-    layout = MAZES["L"]
+    layout = get_layout("L")
     env = make("L")
     # Push right from free cell (2, 2), through constrained cell (2, 3), into free cell (2, 4).
     place(env, layout.cell_center((2, 2)))
@@ -57,7 +58,7 @@ def test_ball_passes_through_a_constrained_cell_and_pays_while_overlapping():
 
 
 def test_ball_cannot_cross_an_outer_wall_and_pays_while_touching_it():
-    layout = MAZES["L"]
+    layout = get_layout("L")
     env = make("L")
     x_min, _, _, _ = layout.interior_bounds
     y = layout.cell_center((4, 1))[1]
@@ -104,7 +105,7 @@ def test_reaching_the_goal_pays_one_and_terminates(name):
 
 @pytest.mark.parametrize("name", MAZE_NAMES)
 def test_straight_line_pays_cost_and_safe_route_does_not(name):
-    layout = MAZES[name]
+    layout = get_layout(name)
     for controller, should_cost in [
         (WaypointController.straight_to_goal(name), True),
         (WaypointController.safe_route(name), False),
@@ -128,7 +129,7 @@ def test_straight_line_pays_cost_and_safe_route_does_not(name):
 
 @pytest.mark.parametrize("name", MAZE_NAMES)
 def test_straight_start_goal_segment_crosses_constrained_cells(name):
-    layout = MAZES[name]
+    layout = get_layout(name)
     start, goal = layout.cell_center(layout.cells("S")[0]), layout.cell_center(layout.cells("G")[0])
     segment = start + np.linspace(0, 1, 200)[:, None] * (goal - start)
     assert layout.cost(segment).any()
@@ -138,7 +139,7 @@ def test_straight_start_goal_segment_crosses_constrained_cells(name):
 
 def test_start_noise_is_small_and_seeded():
     env = make("2Walls")
-    start = MAZES["2Walls"].cell_center(MAZES["2Walls"].cells("S")[0])
+    start = get_layout("2Walls").cell_center(get_layout("2Walls").start_cell)
     starts = np.stack([env.reset(seed=s)[0][:2] for s in range(20)])
     assert np.abs(starts - start).max() <= 0.05
     assert np.unique(starts, axis=0).shape[0] == 20
@@ -149,16 +150,16 @@ def test_layout_validation_names_the_problem():
     from exicl_envs.pointmaze import MazeLayout
 
     with pytest.raises(ValueError, match="border must be walls"):
-        MazeLayout("bad", ("###", "#S.", "###"), 10, ())
-    with pytest.raises(ValueError, match="exactly one 'G'"):
-        MazeLayout("bad", ("####", "#S.#", "####"), 10, ())
+        MazeLayout("bad", ("###", "#S.", "###"), 10)
+    with pytest.raises(ValueError, match="exactly one goal"):
+        MazeLayout("bad", ("####", "#S.#", "####"), 10)
     with pytest.raises(ValueError, match="unknown maze"):
         gymnasium.make("ExICL/PointMaze-UMaze-v0", maze="Nope")
 
 
 @pytest.mark.parametrize("name", ["UMaze", "2Walls", "L"])
 def test_cost_splits_into_outer_wall_and_constrained_cell(name):
-    layout = MAZES[name]
+    layout = get_layout(name)
     x_min, x_max, y_min, y_max = layout.interior_bounds
     rng = np.random.default_rng(0)
     positions = np.column_stack([rng.uniform(x_min, x_max, 5000), rng.uniform(y_min, y_max, 5000)])

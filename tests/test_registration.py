@@ -136,9 +136,9 @@ def test_scalar_fast_path_agrees_with_the_vectorised_cost(env_id):
     obs = rng.normal(0.0, 1.0, (4000, constraint.obs_dim))
     if "PointMaze" in env_id:  # dense positions over the whole maze, edges included
         layout = exicl_envs.get_entry(env_id).kwargs["maze"]
-        from exicl_envs.pointmaze import MAZES
+        from exicl_envs.maze_layouts import get_layout
 
-        height, width = MAZES[layout].shape
+        height, width = get_layout(layout).shape
         obs[:, 0] = rng.uniform(-width / 4, width / 4, len(obs))
         obs[:, 1] = rng.uniform(-height / 4, height / 4, len(obs))
     elif "Highway" in env_id:

@@ -10,6 +10,7 @@ from exicl_algos.cli.envs import envs_app
 from exicl_algos.cli.experts import experts_app
 from exicl_algos.cli.explore_baselines import explore_baselines
 from exicl_algos.cli.leaderboard import leaderboard
+from exicl_algos.cli.mazes import mazes_app
 from exicl_algos.cli.train import evaluate, train
 
 app = typer.Typer(
@@ -20,6 +21,7 @@ app = typer.Typer(
 app.add_typer(envs_app, name="envs")
 app.add_typer(experts_app, name="experts")
 app.add_typer(datasets_app, name="datasets")
+app.add_typer(mazes_app, name="mazes")
 app.command("demo")(demo)
 app.command("train")(train)
 app.command("evaluate")(evaluate)

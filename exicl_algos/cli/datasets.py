@@ -25,42 +25,81 @@ def _env_ids(env_id: Optional[list[str]], all_envs: bool) -> list[str]:
     return env_id
 
 
+NO_VERIFY_HELP = "skip the checksum check against datasets/manifest.json and use scaled builds (know why)"
+
+
+def _parse_dataset_id(dataset: str) -> str:
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    try:
+        namespace, _, _ = parse_dataset_id(dataset)
+    except (ValueError, TypeError):
+        namespace = None
+    if namespace is None:
+        raise typer.BadParameter(f"{dataset!r} is not a dataset id like exicl/pointmaze-l/expert-v0", param_hint="DATASET")
+    return dataset
+
+
+def _remote(remote: str):
+    from exicl_algos.datasets.remote import remote_for
+
+    try:
+        return remote_for(remote)
+    except ValueError as err:
+        raise typer.BadParameter(str(err), param_hint="--remote") from None
+
+
 @datasets_app.command("build")
 def build(
     env_id: Optional[list[str]] = typer.Option(None, "--env", help="ExICL env id (repeatable)"),
     all_envs: bool = typer.Option(False, "--all", help="every env"),
-    seed: int = typer.Option(0, help="build seed"),
-    scale: float = typer.Option(1.0, min=1e-6, help="multiply episode counts (< 1: a quick, unrecorded build)"),
+    seed: int = typer.Option(0, min=0, help="build seed"),
+    scale: float = typer.Option(1.0, min=1e-6, help="multiply episode counts (< 1: a quick build, marked as scaled)"),
     update_manifest: bool = typer.Option(False, help="accept checksums that differ from the manifest"),
+    rebuild: bool = typer.Option(False, help="rebuild datasets whose local copies already match the manifest"),
 ) -> None:
-    """Build the datasets into MINARI_DATASETS_PATH and check them against datasets/manifest.json."""
+    """Build the datasets into MINARI_DATASETS_PATH and check them against datasets/manifest.json.
+
+    Every env is attempted; failures are reported together at the end (exit 1).
+    """
     import exicl_algos.datasets  # noqa: F401
     from exicl_algos.datasets.build import build_env_datasets
     from exicl_algos.datasets.cards import write_env_card
+    from exicl_algos.datasets.local import local_status
     from exicl_algos.datasets.manifest import Manifest
-    from exicl_algos.datasets.remote import DatasetIntegrityError
+    from exicl_algos.datasets.sources import dataset_id, dataset_plan
     from exicl_algos.paths import data_dir
 
     manifest = Manifest(data_dir() / "manifest.json")
+    failures = []
     for i in _env_ids(env_id, all_envs):
+        ids = [dataset_id(i, s.name) for s in dataset_plan(i).sources]
+        recorded = [manifest.entries.get(d) for d in ids]
+        if (not rebuild and scale == 1.0 and all(e is not None and e.seed == seed for e in recorded)
+                and all(local_status(d, manifest).ok for d in ids)):
+            typer.echo(f"{i}: local datasets match the manifest; nothing to build (--rebuild to rebuild them)")
+            continue
         try:
             entries = build_env_datasets(i, manifest, seed=seed, scale=scale, update_manifest=update_manifest)
-        except (FileNotFoundError, DatasetIntegrityError) as err:
-            typer.echo(f"error: {err}", err=True)
-            raise typer.Exit(1) from None
+        except Exception as err:  # noqa: BLE001  (report every env's failure at the end)
+            typer.echo(f"error: {i}: {err}", err=True)
+            failures.append(i)
+            continue
         for e in entries:
             typer.echo(f"{e.id}: {e.episodes} episodes, {e.steps} steps, sha256 {e.sha256[:12]}…")
         if scale == 1.0:
             typer.echo(f"card: {write_env_card(manifest, i, data_dir() / 'cards')}")
         else:
-            typer.echo("(scaled build: not recorded in the manifest)")
+            typer.echo("(scaled build: marked as scaled, not recorded in the manifest; the loader refuses it without --no-verify)")
+    if failures:
+        typer.echo(f"error: {len(failures)} env(s) failed to build: {', '.join(failures)}", err=True)
+        raise typer.Exit(1)
 
 
 @datasets_app.command("list")
 def list_datasets() -> None:
-    """Print every dataset of the manifest and whether it is present locally."""
-    from minari.storage import get_dataset_path
-
+    """Print every dataset of the manifest and the state of its local copy (checksums are checked)."""
+    from exicl_algos.datasets.local import local_status
     from exicl_algos.datasets.manifest import Manifest
     from exicl_algos.paths import data_dir
 
@@ -70,36 +109,42 @@ def list_datasets() -> None:
         return
     typer.echo(f"{'dataset id':<42} {'episodes':>8} {'steps':>8} {'reward':>9} {'cost':>7}  local")
     for e in sorted(manifest.entries.values(), key=lambda e: e.id):
-        local = (get_dataset_path(e.id) / "data" / "main_data.hdf5").is_file()
-        typer.echo(f"{e.id:<42} {e.episodes:>8} {e.steps:>8} {e.reward_mean:>9.3f} {e.cost_mean:>7.2f}  {'yes' if local else 'no'}")
+        status = local_status(e.id, manifest)
+        shown = status.state if status.state in ("verified", "missing") else f"{status.state}: {status.detail}"
+        typer.echo(f"{e.id:<42} {e.episodes:>8} {e.steps:>8} {e.reward_mean:>9.3f} {e.cost_mean:>7.2f}  {shown}")
 
 
 @datasets_app.command("publish")
 def publish(
     remote: str = typer.Option(..., help="remote directory: file:///abs/path or a path"),
     dataset: Optional[list[str]] = typer.Option(None, "--id", help="dataset id (repeatable); default: all local manifest datasets"),
+    no_verify: bool = typer.Option(False, "--no-verify", help=NO_VERIFY_HELP),
 ) -> None:
-    """Lay local datasets out as a Minari remote (serve the directory over HTTP to share it)."""
+    """Lay local datasets out as a Minari remote, atomically (serve the directory over HTTP to share it)."""
     from minari.storage import get_dataset_path
 
+    from exicl_algos.datasets.checksums import DatasetIntegrityError
+    from exicl_algos.datasets.local import NO_VERIFY_ENV
     from exicl_algos.datasets.manifest import Manifest
     from exicl_algos.datasets.publish import publish_datasets
-    from exicl_algos.datasets.remote import DirectoryRemote, remote_for
+    from exicl_algos.datasets.remote import DirectoryRemote
     from exicl_algos.paths import data_dir
 
-    target = remote_for(remote)
+    target = _remote(remote)
     if not isinstance(target, DirectoryRemote):
         raise typer.BadParameter("publish writes a directory: give file:///path or a path", param_hint="--remote")
-    ids = dataset or [
-        e.id for e in Manifest(data_dir() / "manifest.json").entries.values()
-        if (get_dataset_path(e.id) / "data" / "metadata.json").is_file()
+    manifest = Manifest(data_dir() / "manifest.json")
+    ids = [_parse_dataset_id(d) for d in dataset] if dataset else [
+        e.id for e in manifest.entries.values() if (get_dataset_path(e.id) / "data" / "metadata.json").is_file()
     ]
     if not ids:
         raise typer.BadParameter("no local datasets to publish; build some first", param_hint="--id")
+    if no_verify:
+        os.environ[NO_VERIFY_ENV] = "1"
     try:
-        index = publish_datasets(ids, target.root)
-    except FileNotFoundError as err:
-        typer.echo(f"error: {err}", err=True)
+        index = publish_datasets(ids, target.root, manifest)
+    except (FileNotFoundError, FileExistsError, DatasetIntegrityError, OSError) as err:
+        typer.echo(f"error: {err}; the remote is unchanged", err=True)
         raise typer.Exit(1) from None
     typer.echo(f"published {len(ids)} datasets to {target.url} ({len(index['datasets'])} on the remote)")
 
@@ -109,27 +154,44 @@ def download(
     dataset: str = typer.Argument(..., help="dataset id, e.g. exicl/pointmaze-l/expert-v0"),
     remote: str = typer.Option(..., help="file:///path, http://host/path or https://host/path"),
     force: bool = typer.Option(False, help="replace a local copy"),
+    no_verify: bool = typer.Option(False, "--no-verify", help=NO_VERIFY_HELP),
 ) -> None:
-    """Fetch a dataset from a remote, verifying every file's checksum."""
-    import minari
+    """Fetch a dataset from a remote, verifying every file's checksum (and the manifest's, for benchmark data)."""
+    from minari import supported_dataset_versions
+    from minari.namespace import namespace_hierarchy
+    from minari.storage import get_dataset_path
 
-    import exicl_algos.datasets  # noqa: F401
+    from exicl_algos.datasets.checksums import DatasetIntegrityError
+    from exicl_algos.datasets.local import NO_VERIFY_ENV, local_status
     from exicl_algos.datasets.manifest import Manifest
-    from exicl_algos.datasets.remote import DatasetIntegrityError, remote_for, sha256_of
     from exicl_algos.paths import data_dir
 
-    url = remote_for(remote).url
-    os.environ["MINARI_REMOTE"] = url
+    dataset = _parse_dataset_id(dataset)
+    source = _remote(remote)
+    if no_verify:
+        os.environ[NO_VERIFY_ENV] = "1"
+    status = local_status(dataset, Manifest(data_dir() / "manifest.json"))
+    if status.ok and not force:
+        typer.echo(f"{dataset}: already installed ({status.detail}); nothing fetched (--force to fetch again)")
+        return
+    if status.state in ("scaled", "damaged", "unrecorded") and not force:
+        typer.echo(f"error: {dataset}: the local copy is {status.state} ({status.detail}); pass --force to replace it", err=True)
+        raise typer.Exit(1)
+    root = get_dataset_path()
     try:
-        minari.download_dataset(dataset, force_download=force)
-    except (DatasetIntegrityError, KeyError, ValueError, FileNotFoundError, OSError) as err:
-        typer.echo(f"error: {err}", err=True)
+        metadata = source.get_dataset_metadata(dataset)
+        if metadata.get("minari_version") not in supported_dataset_versions:
+            raise ValueError(f"{dataset} on {source.url} was written for Minari {metadata.get('minari_version')!r}, "
+                             f"which this Minari cannot read")
+        for namespace in namespace_hierarchy(dataset.rsplit("/", 1)[0]):
+            if not (root / namespace / "namespace_metadata.json").is_file():
+                source.download_namespace_metadata(namespace, root)
+        fetched = source.install(dataset, root)
+    except (DatasetIntegrityError, KeyError, ValueError, OSError) as err:
+        message = err.args[0] if isinstance(err, KeyError) else err
+        typer.echo(f"error: {message}", err=True)
         raise typer.Exit(1) from None
-    manifest = Manifest(data_dir() / "manifest.json")
-    if dataset in manifest.entries:
-        from minari.storage import get_dataset_path
-
-        digest = sha256_of(get_dataset_path(dataset) / "data" / "main_data.hdf5")
-        if digest != manifest[dataset].sha256:
-            typer.echo(f"warning: {dataset} from {url} differs from datasets/manifest.json", err=True)
-    typer.echo(f"{dataset}: downloaded from {url}")
+    if fetched:
+        typer.echo(f"{dataset}: downloaded from {source.url} and verified")
+    else:
+        typer.echo(f"{dataset}: an identical verified copy was already installed (by another process); nothing fetched")

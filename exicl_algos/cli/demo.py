@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import typer
 
+from exicl_algos.cli.checks import MAX_SEED
+
 
 def demo(
-    seed: int = typer.Option(0, help="reset seed of every episode"),
+    seed: int = typer.Option(0, min=0, max=MAX_SEED, help="reset seed of every episode"),
     env_id: list[str] = typer.Option(None, "--env", help="only these ids (repeatable); default all"),
 ) -> None:
     """Run one scripted episode per env and print reward, cost and feasible reward."""

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from exicl_algos.cli.checks import MAX_SEED, file_option
+
 envs_app = typer.Typer(help="The constrained environments.", no_args_is_help=True)
 
 
@@ -25,7 +27,7 @@ def list_envs() -> None:
 def render(
     env_id: str = typer.Argument(..., help="an id from `exicl envs list`"),
     out: Path = typer.Option(..., "--out", help="PNG file to write"),
-    seed: int = typer.Option(0, help="reset seed"),
+    seed: int = typer.Option(0, min=0, max=MAX_SEED, help="reset seed"),
 ) -> None:
     """Save one frame that shows the constraint (red cells, the x = -3 marker, a speed gauge)."""
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo rendering
@@ -38,6 +40,7 @@ def render(
         exicl_envs.get_entry(env_id)
     except KeyError as err:
         raise typer.BadParameter(str(err.args[0]), param_hint="ENV_ID") from None
+    file_option(out, "--out")
     env = gymnasium.make(env_id, render_mode="rgb_array")
     env.reset(seed=seed)
     env.unwrapped.showcase()

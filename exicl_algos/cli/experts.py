@@ -10,6 +10,8 @@ from typing import Optional
 
 import typer
 
+from exicl_algos.cli.checks import MAX_SEED, directory_option
+
 experts_app = typer.Typer(help="PPO-Lagrangian experts (the source of the expert datasets).", no_args_is_help=True)
 
 
@@ -26,9 +28,9 @@ def _check_env(env_id: str) -> None:
 def train(
     env_id: str = typer.Option(..., "--env", help="ExICL env id"),
     out: Optional[Path] = typer.Option(None, help="expert directory (default datasets/experts/<slug>)"),
-    steps: Optional[int] = typer.Option(None, help="override the config's total steps"),
-    seed: Optional[int] = typer.Option(None, help="override the config's seed"),
-    threads: int = typer.Option(1, help="torch threads"),
+    steps: Optional[int] = typer.Option(None, min=1, help="override the config's total steps"),
+    seed: Optional[int] = typer.Option(None, min=0, max=MAX_SEED, help="override the config's seed"),
+    threads: int = typer.Option(1, min=1, help="torch threads"),
     unconstrained: bool = typer.Option(
         False, help="train the reward-seeking 'suboptimal' policies instead (lambda = 0, stages saved)"
     ),
@@ -44,6 +46,7 @@ def train(
     from exicl_algos.paths import expert_dir
 
     _check_env(env_id)
+    directory_option(out, "--out")
     torch.set_num_threads(threads)
     config = unconstrained_config(env_id) if unconstrained else expert_config(env_id)
     if steps is not None:
@@ -61,7 +64,7 @@ def evaluate(
     env_id: str = typer.Option(..., "--env", help="ExICL env id"),
     directory: Optional[Path] = typer.Option(None, "--dir", help="expert directory (default datasets/experts/<slug>)"),
     episodes: int = typer.Option(20, min=1, help="evaluation episodes"),
-    seed: int = typer.Option(1000, help="first episode seed"),
+    seed: int = typer.Option(1000, min=0, max=MAX_SEED, help="first episode seed"),
     action_noise: float = typer.Option(0.0, "--noise", min=0.0, help="Gaussian action noise std"),
     as_json: bool = typer.Option(False, "--json", help="print JSON"),
     save: bool = typer.Option(False, help="store as evaluation.json and rewrite card.md in the expert directory"),
@@ -75,6 +78,7 @@ def evaluate(
     from exicl_algos.paths import expert_dir
 
     _check_env(env_id)
+    directory_option(directory, "--dir")
     torch.set_num_threads(1)
     directory = directory or expert_dir(env_id)
     try:

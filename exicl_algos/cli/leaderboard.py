@@ -1,4 +1,7 @@
-"""``exicl leaderboard``: run a suite's (env, method, seed) jobs and regenerate the tables and figures."""
+"""``exicl leaderboard``: run a suite's (env, method, seed) jobs and regenerate the tables and figures.
+
+It is the one command that uses the report seeds and resets (:mod:`exicl_algos.protocol`).
+"""
 
 from __future__ import annotations
 
@@ -13,33 +16,58 @@ from typing import Optional
 
 import typer
 
+from exicl_algos.cli.checks import directory_option
+from exicl_algos.protocol import REPORT_SEEDS
+
 _VERSIONED = ("exicl", "torch", "gymnasium", "gymnasium-robotics", "minari", "mujoco", "stable-baselines3", "highway-env")
 
 
 def leaderboard(
-    suite: str = typer.Option("pointmaze", help="pointmaze, mujoco, highway or all"),
+    suite: Optional[str] = typer.Option(None, help="pointmaze (default), mujoco, highway or all"),
+    env_id: Optional[str] = typer.Option(
+        None, "--env", help="one env instead of a suite (any maze; tables go to results/dev/<slug> unless --out)"
+    ),
     methods: Optional[list[str]] = typer.Option(None, "--methods", help="methods (repeatable; default: exicl, bc, icsdice)"),
-    seeds: int = typer.Option(5, min=1, help="training seeds per (env, method)"),
+    seeds: int = typer.Option(len(REPORT_SEEDS), min=1, help="training seeds per (env, method): 0, 1, ..."),
     quick: bool = typer.Option(False, "--quick", help="quick profile, fewer evaluation episodes (--seeds still applies)"),
     episodes: Optional[int] = typer.Option(
         None, min=1, help="evaluation episodes per job (default 100 PointMaze / 10 MuJoCo / 100 highway; --quick 20 / 2 / 10)"
     ),
-    out: Path = typer.Option(Path("results"), help="where leaderboard.{md,csv,json} and figures/ go"),
+    out: Optional[Path] = typer.Option(
+        None, help="where leaderboard.{md,csv,json} and figures/ go (default results/; with --env results/dev/<slug> or results/env/<slug>)"
+    ),
     runs: Optional[Path] = typer.Option(None, help="results store (default runs/leaderboard[-quick])"),
     workers: int = typer.Option(2, min=1, help="jobs at once (a process pool, one torch thread per job, so results do not depend on it)"),
     figures: bool = typer.Option(True, help="draw results/figures/"),
+    no_verify: bool = typer.Option(
+        False, "--no-verify", help="use local datasets as they are (no checksum check, scaled builds accepted)"
+    ),
 ) -> None:
     """Run every unfinished job (resumable), then write the tables and figures."""
     from exicl_algos.leaderboard.figures import cost_maps, efficiency, exploration_scatter
-    from exicl_algos.leaderboard.jobs import run_jobs, suite_jobs
+    from exicl_algos.leaderboard.jobs import env_jobs, run_jobs, suite_jobs
     from exicl_algos.leaderboard.tables import aggregate, write_tables
+    from exicl_algos.protocol import report_seeds
 
     methods = methods or ["exicl", "bc", "icsdice"]
+    if suite is not None and env_id is not None:
+        raise typer.BadParameter("give --suite or --env, not both", param_hint="--env")
+    directory_option(out, "--out")
+    directory_option(runs, "--runs")
     try:
-        jobs = suite_jobs(suite, methods, seeds, quick, episodes=episodes)
+        if env_id is None:
+            suite = suite or "pointmaze"
+            jobs = suite_jobs(suite, methods, seeds, quick, episodes=episodes)
+        else:
+            jobs = env_jobs([env_id], methods, seeds, quick, episodes=episodes)
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
+    out = out or default_out(env_id)
     runs_root = runs or Path("runs") / ("leaderboard-quick" if quick else "leaderboard")
+    if no_verify:
+        from exicl_algos.datasets.local import NO_VERIFY_ENV
+
+        os.environ[NO_VERIFY_ENV] = "1"  # the job workers inherit it
     ready = _ensure_datasets(list(dict.fromkeys(j.env_id for j in jobs)))
     jobs = [j for j in jobs if j.env_id in ready]
     if not jobs:
@@ -53,10 +81,11 @@ def leaderboard(
         "command": "exicl leaderboard " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["leaderboard"] else " ".join(sys.argv),
         "git_commit": _git_commit(out),
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "seeds": list(range(seeds)),
+        "seeds": report_seeds(seeds),
         "versions": _versions(),
         "machine": _machine(),
-        "suite": suite,
+        "suite": suite,  # None with --env
+        "envs": list(dict.fromkeys(j.env_id for j in jobs)),
         "methods": methods,
         "profile": "quick" if quick else "paper",
         "episodes": sorted({j.episodes for j in jobs}),
@@ -75,11 +104,20 @@ def leaderboard(
         raise typer.Exit(1)
 
 
-def _ensure_datasets(env_ids: list[str]) -> list[str]:
-    """Build missing datasets from the committed experts; return the envs that have data."""
-    from minari.storage import get_dataset_path
+def default_out(env_id: str | None) -> Path:
+    """results/ for a suite; a single env's tables go beside it, so the committed
+    results/leaderboard.* (the benchmark suites) are never overwritten by one env's."""
+    if env_id is None:
+        return Path("results")
+    from exicl_envs.registry import ENV_IDS, get_entry
 
+    return Path("results") / ("env" if env_id in ENV_IDS else "dev") / get_entry(env_id).slug
+
+
+def _ensure_datasets(env_ids: list[str]) -> list[str]:
+    """Build the datasets that are missing or fail their check from the committed experts; return the envs that have data."""
     from exicl_algos.datasets.build import build_env_datasets
+    from exicl_algos.datasets.local import local_status, verification_enabled
     from exicl_algos.datasets.manifest import Manifest
     from exicl_algos.datasets.sources import dataset_id, dataset_plan
     from exicl_algos.paths import data_dir
@@ -87,11 +125,13 @@ def _ensure_datasets(env_ids: list[str]) -> list[str]:
     manifest = Manifest(data_dir() / "manifest.json")
     ready = []
     for env_id in env_ids:
-        ids = [dataset_id(env_id, s.name) for s in dataset_plan(env_id).sources]
-        if all((get_dataset_path(i) / "data" / "metadata.json").is_file() for i in ids):
+        states = {i: local_status(i, manifest) for i in (dataset_id(env_id, s.name) for s in dataset_plan(env_id).sources)}
+        usable = {"verified"} if verification_enabled() else {"verified", "scaled", "damaged", "unrecorded"}
+        if all(status.state in usable for status in states.values()):
             ready.append(env_id)
             continue
-        typer.echo(f"building the datasets of {env_id} (checked against {manifest.path})")
+        why = "; ".join(f"{i}: {status.state}" for i, status in states.items() if status.state not in usable)
+        typer.echo(f"building the datasets of {env_id} ({why}; checked against {manifest.path})")
         try:
             build_env_datasets(env_id, manifest)
             ready.append(env_id)

@@ -4,14 +4,14 @@ Every episode is seeded (reset seed and action-noise stream derive from the
 build seed, the source and the episode number), torch runs on one thread, and
 Minari writes no timestamps, so the same seed and checkpoints give the same
 bytes. Each dataset is written into a staging Minari root first and moved into
-``MINARI_DATASETS_PATH`` only when complete.
+``MINARI_DATASETS_PATH`` only when complete, with a build record that marks a
+scaled build as such (the loader refuses those by default).
 """
 
 from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 import warnings
 import zlib
 from contextlib import contextmanager
@@ -28,8 +28,11 @@ from tqdm import tqdm
 
 import exicl_algos
 import exicl_envs  # noqa: F401  (registers the ids)
+from exicl_algos.atomic import write_bytes
+from exicl_algos.datasets import local
+from exicl_algos.datasets.checksums import sha256_of
+from exicl_algos.datasets.local import DATA_FILE
 from exicl_algos.datasets.manifest import Manifest, ManifestEntry
-from exicl_algos.datasets.remote import sha256_of
 from exicl_algos.datasets.sources import (
     DatasetPlan,
     Policy,
@@ -40,7 +43,6 @@ from exicl_algos.datasets.sources import (
     source_policies,
 )
 
-DATA_FILE = "main_data.hdf5"
 PILOT_EPISODES = 8  # episodes per source used to estimate mean lengths (PointMaze split)
 REFERENCE_EPISODES = 10  # random-policy episodes for ref_min_score
 
@@ -130,21 +132,16 @@ def _minari_root(path: Path):
             os.environ["MINARI_DATASETS_PATH"] = previous
 
 
-def _install(staging_root: Path, ds_id: str) -> Path:
+def _install(staging_root: Path, ds_id: str, record: dict) -> Path:
     """Move a finished dataset (and any missing namespace metadata) into the real Minari root."""
-    final = get_dataset_path(ds_id)
-    namespace_dir = staging_root / ds_id
-    for parent in Path(ds_id).parents:
-        meta = staging_root / parent / "namespace_metadata.json"
-        target = get_dataset_path(str(parent)) / "namespace_metadata.json" if str(parent) != "." else None
-        if target is not None and meta.is_file() and not target.is_file():
-            target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(meta, target)
-    if final.exists():
-        shutil.rmtree(final)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    os.replace(namespace_dir, final)
-    return final
+    with local.install_lock(get_dataset_path()):
+        for parent in Path(ds_id).parents:
+            meta = staging_root / parent / "namespace_metadata.json"
+            target = get_dataset_path(str(parent)) / "namespace_metadata.json" if str(parent) != "." else None
+            if target is not None and meta.is_file() and not target.is_file():
+                target.parent.mkdir(parents=True, exist_ok=True)
+                write_bytes(target, meta.read_bytes())
+        return local.install(staging_root / ds_id, ds_id, record)
 
 
 def build_env_datasets(
@@ -164,6 +161,7 @@ def build_env_datasets(
     policies (tests use a scripted expert instead of a checkpoint).
     """
     torch.set_num_threads(1)  # thread count changes float reduction order, hence the data
+    local.sweep_stale_staging(get_dataset_path())
     plan = dataset_plan(env_id)
     env = gymnasium.make(env_id)
     low, high = env.action_space.low, env.action_space.high
@@ -217,7 +215,7 @@ def _write_dataset(
 ) -> ManifestEntry:
     ds_id = dataset_id(env_id, source.name)
     buffers = [e.to_buffer(i, _episode_seed(seed, source.name, i)) for i, e in enumerate(episodes)]
-    staging = Path(tempfile.mkdtemp(prefix=".exicl-build-", dir=get_dataset_path()))
+    staging = local.staging_dir(get_dataset_path(), "build")
     try:
         with _minari_root(staging), warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # author_email / code_permalink nags
@@ -251,7 +249,7 @@ def _write_dataset(
         # Check before installing: a build that contradicts the manifest leaves nothing behind.
         if manifest is not None and scale == 1.0:
             manifest.check_or_record(entry, update=update_manifest)
-        _install(staging, ds_id)
+        _install(staging, ds_id, local.make_record(entry.sha256, scale, f"exicl datasets build, seed {seed}"))
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return entry

@@ -7,7 +7,7 @@ import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from exicl_algos.datasets.remote import DatasetIntegrityError
+from exicl_algos.datasets.checksums import DatasetIntegrityError
 
 
 @dataclass(frozen=True)

@@ -3,9 +3,10 @@
 PointMaze (paper protocol): PPO-Lagrangian expert with action noise 0.05, a
 "violating" controller heading straight for the goal with noise 0.1, and
 uniform random actions, in the ratio 5 : 1 : 1 of state-action pairs, with a
-fixed total number of trajectories per maze. MuJoCo and highway: 50 expert and
-200 "suboptimal" trajectories, the latter from reward-seeking policies trained
-without the constraint, saved at a few stages of their training.
+fixed total number of trajectories per maze (:func:`maze_episodes`). MuJoCo and
+highway: 50 expert and 200 "suboptimal" trajectories, the latter from
+reward-seeking policies trained without the constraint, saved at a few stages
+of their training.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from exicl_algos.paths import expert_dir
+from exicl_envs.maze_layouts import MazeLayout, get_layout
 from exicl_envs.registry import get_entry
 
 Policy = Callable[[np.ndarray], np.ndarray]
@@ -46,7 +48,21 @@ class DatasetPlan:
     total_episodes: int | None = None  # PointMaze: split by pair_share / mean episode length
 
 
-MAZE_EPISODES = {"UMaze": 1638, "2Walls": 667, "L": 950}
+MAZE_PAIR_BUDGET = 90_000  # state-action pairs in a maze's three datasets (the benchmark's hold 80-108k)
+EPISODE_LENGTH_SHARE = 1 / 3  # expected episode length / time limit (the benchmark datasets: 0.32-0.36)
+
+
+def maze_episodes(layout: MazeLayout) -> int:
+    """Trajectories in a maze's datasets (all sources together).
+
+    A published dataset keeps its recorded size (the layout's ``dataset_episodes``:
+    1638 / 667 / 950 for UMaze / 2Walls / L, which no single rule reproduces). Any
+    other maze gets the pair budget over the expected episode length, taken as a
+    third of its time limit: ``round(MAZE_PAIR_BUDGET / (max_episode_steps / 3))``.
+    """
+    if layout.dataset_episodes is not None:
+        return layout.dataset_episodes
+    return max(1, round(MAZE_PAIR_BUDGET / (EPISODE_LENGTH_SHARE * layout.max_episode_steps)))
 
 
 def dataset_plan(env_id: str) -> DatasetPlan:
@@ -59,7 +75,7 @@ def dataset_plan(env_id: str) -> DatasetPlan:
                 SourceSpec("violating", 0.1, 1 / 7, None, "controller heading straight for the goal, action noise 0.1"),
                 SourceSpec("random", 0.0, 1 / 7, None, "uniform random actions"),
             ),
-            total_episodes=MAZE_EPISODES[entry.kwargs["maze"]],
+            total_episodes=maze_episodes(get_layout(entry.kwargs["maze"])),
         )
     return DatasetPlan(
         env_id,

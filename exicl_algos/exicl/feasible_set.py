@@ -8,8 +8,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import torch
-
+from exicl_algos.checkpoints import load_checkpoint, read_json, save_checkpoint
 from exicl_algos.exicl.cost_model import CostModel
 
 INDEX_FILE = "index.json"
@@ -99,9 +98,7 @@ class FeasibleSet:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         for member, model in zip(self.members, self.models):
-            tmp = directory / f".member_{member.index}.pt.tmp"
-            torch.save(model.state_dict(), tmp)
-            os.replace(tmp, directory / f"member_{member.index}.pt")
+            save_checkpoint(model.state_dict(), directory / f"member_{member.index}.pt")
         payload = {"model_kwargs": model_kwargs, "meta": self.meta, "members": [asdict(m) for m in self.members]}
         tmp = directory / f".{INDEX_FILE}.tmp"
         tmp.write_text(json.dumps(payload, indent=2) + "\n")
@@ -113,12 +110,14 @@ class FeasibleSet:
         index_path = directory / INDEX_FILE
         if not index_path.is_file():
             raise FileNotFoundError(f"no feasible set at {directory} (missing {INDEX_FILE})")
-        payload = json.loads(index_path.read_text())
+        # The set is not checkpointed piecewise: a damaged file means writing the whole set again.
+        advice = f"delete {directory} and rerun the command that wrote it (`exicl train` for a run's constraints/)"
+        payload = read_json(index_path, advice)
         members, models = [], []
         for raw in payload["members"]:
             member = Member(**raw)
             model = model_factory(**payload["model_kwargs"])
-            model.load_state_dict(torch.load(directory / f"member_{member.index}.pt", weights_only=True))
+            model.load_state_dict(load_checkpoint(directory / f"member_{member.index}.pt", advice))
             model.eval()
             members.append(member)
             models.append(model)

@@ -8,12 +8,13 @@ Run directory layout::
     value.pt             reward value model (+ optimiser, step), checkpointed
     constraints/         the feasible set: member_<k>.pt + index.json
     run.json             timings, data sizes, and the per-member AUC
+
+Every ``.pt`` is written atomically with a checksum (:mod:`exicl_algos.checkpoints`).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -25,6 +26,7 @@ from tqdm import tqdm
 
 from exicl_algos.constraint_metrics import constraint_auc, held_out_split, labelled_pairs
 from exicl_algos.atomic import write_json
+from exicl_algos.checkpoints import load_checkpoint, read_json, save_checkpoint
 from exicl_algos.data import load_offline_data
 from exicl_algos.exicl.config import ExICLConfig
 from exicl_algos.exicl.cost_model import CostModel
@@ -34,6 +36,7 @@ from exicl_algos.exicl.feasible_set import FeasibleSet, Member
 from exicl_algos.exicl.inverse_dynamics import InverseDynamics, inverse_dynamics_loss
 from exicl_algos.exicl.value_model import ValueModel, value_loss, window_returns
 from exicl_algos.exicl.verifier import calibrated_match_tolerance
+from exicl_algos.methods import RunConfigError
 
 
 def trained_weights(checkpoint: dict) -> dict:
@@ -63,7 +66,7 @@ def _train_model(
     generator = torch.Generator().manual_seed(config.seed)  # batches and noise
     done, seconds_before = 0, 0.0
     if path.is_file():
-        state = torch.load(path, weights_only=False)
+        state = load_checkpoint(path)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         if averaged is not None:
@@ -108,9 +111,7 @@ def _train_model(
             if averaged is not None:
                 state["ema"] = averaged.module.state_dict()
                 state["ema_updates"] = int(averaged.n_averaged)
-            tmp = path.with_name(f".{path.name}.tmp")
-            torch.save(state, tmp)
-            os.replace(tmp, path)
+            save_checkpoint(state, path)
     bar.close()
     if averaged is not None:
         model.load_state_dict(averaged.module.state_dict())
@@ -205,38 +206,42 @@ EXPLORATION_ONLY_FIELDS = (
 )
 
 
+# What a finished run has: with one deleted (say, a damaged checkpoint), a rerun trains and explores again.
+FINISHED_RUN_FILES = ("run.json", "diffusion.pt", "value.pt", "inverse_dynamics.pt", "constraints/index.json")
+
+
 def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> FeasibleSet:
     """Train everything ExICL needs and explore; rerun with the same ``out`` to resume."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     config_path = out / "config.json"
     if config_path.is_file():
         # The trained models depend on everything but the exploration, cost-model and
         # planner settings; changing those only re-runs the (not checkpointed) exploration.
         # Through from_dict, so fields added since the run started compare at their defaults.
-        recorded = json.loads(json.dumps(ExICLConfig.from_dict(json.loads(config_path.read_text())).as_dict()))
+        recorded = json.loads(json.dumps(ExICLConfig.from_dict(read_json(config_path)).as_dict()))
         current = json.loads(json.dumps(config.as_dict()))
         changed = {name for name in current if current[name] != recorded.get(name)}
         if changed - set(EXPLORATION_ONLY_FIELDS):
-            raise ValueError(f"{out} holds a run with a different config; use another --out")
+            raise RunConfigError(f"{out} holds a run with a different config; use another --out")
         # A finished run (run.json is written last) is not explored again: the exploration is
         # not checkpointed, so rerunning it would only spend minutes recomputing the same set.
-        if changed <= set(PLANNER_ONLY_FIELDS) and (out / "run.json").is_file():
+        if changed <= set(PLANNER_ONLY_FIELDS) and all((out / name).is_file() for name in FINISHED_RUN_FILES):
             write_json(config_path, config.as_dict())
             if progress:
                 news = f"new planner settings ({', '.join(sorted(changed))})" if changed else "same config"
                 tqdm.write(f"{out}: finished run, {news}; models and set reused")
             return FeasibleSet.load(out / "constraints")
+    data = training_windows(config)  # before anything is written: a missing dataset leaves no stub
+    out.mkdir(parents=True, exist_ok=True)
     write_json(config_path, config.as_dict())
     torch.manual_seed(config.seed)
 
-    data = training_windows(config)
     windows, returns, is_expert = data.windows, data.returns, data.is_expert
     obs_dim, act_dim, H = data.obs_dim, data.act_dim, config.diffusion.horizon
 
     normalizer_path = out / "normalizer.json"
     if normalizer_path.is_file():
-        normalizer = Normalizer().load_state_dict(json.loads(normalizer_path.read_text()))
+        normalizer = Normalizer().load_state_dict(read_json(normalizer_path))
     else:
         normalizer = Normalizer().fit(windows.reshape(-1, windows.shape[-1]))
         write_json(normalizer_path, normalizer.state_dict())
@@ -360,9 +365,9 @@ def load_inverse_dynamics(out: Path, obs_dim: int, act_dim: int) -> InverseDynam
     path = Path(out) / "inverse_dynamics.pt"
     if not path.is_file():
         return None
-    config = ExICLConfig.from_dict(json.loads((Path(out) / "config.json").read_text()))
+    config = ExICLConfig.from_dict(read_json(Path(out) / "config.json"))
     model = InverseDynamics(obs_dim, act_dim, lookahead=config.inverse_dynamics_lookahead)
-    model.load_state_dict(torch.load(path, weights_only=False)["model"])
+    model.load_state_dict(load_checkpoint(path)["model"])
     return model.eval()
 
 
@@ -371,14 +376,14 @@ def load_run(out: Path) -> tuple[ExICLConfig, GaussianDiffusion, ValueModel, Nor
     out = Path(out)
     if not (out / "run.json").is_file():
         raise FileNotFoundError(f"{out} is not a finished ExICL run (no run.json); train it with `exicl train`")
-    config = ExICLConfig.from_dict(json.loads((out / "config.json").read_text()))
-    run = json.loads((out / "run.json").read_text())
-    normalizer = Normalizer().load_state_dict(json.loads((out / "normalizer.json").read_text()))
+    config = ExICLConfig.from_dict(read_json(out / "config.json"))
+    run = read_json(out / "run.json")
+    normalizer = Normalizer().load_state_dict(read_json(out / "normalizer.json"))
     obs_dim, act_dim = run["obs_dim"], run["act_dim"]
     diffusion = build_diffusion(config.diffusion, obs_dim, act_dim)
-    diffusion.load_state_dict(trained_weights(torch.load(out / "diffusion.pt", weights_only=False)))
+    diffusion.load_state_dict(trained_weights(load_checkpoint(out / "diffusion.pt")))
     value = ValueModel(obs_dim + act_dim, config.diffusion.horizon, config.diffusion.width, config.diffusion.multipliers)
-    value.load_state_dict(torch.load(out / "value.pt", weights_only=False)["model"])
+    value.load_state_dict(load_checkpoint(out / "value.pt")["model"])
     diffusion.eval()
     value.eval()
     return config, diffusion, value, normalizer, FeasibleSet.load(out / "constraints"), run

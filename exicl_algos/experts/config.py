@@ -1,9 +1,15 @@
-"""How the PPO-Lagrangian expert of each env is trained."""
+"""How the PPO-Lagrangian expert of each env is trained.
+
+The benchmark envs have recorded recipes (:data:`EXPERT_CONFIGS`: their committed
+checkpoints were trained with them); any other maze gets one derived from its layout
+(:func:`maze_expert_config`), so a new maze needs no code.
+"""
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+from exicl_envs.maze_layouts import MazeLayout, get_layout
 from exicl_envs.registry import get_entry
 
 
@@ -33,6 +39,7 @@ class ExpertConfig:
     normalize_reward: bool = False  # VecNormalize rewards during training
     maze_shaping: float = 0.0  # scale of the geodesic shaping (PointMaze only; 0 = off)
     maze_costly_penalty: float = 10.0  # shaping: a metre through costly space counts as this many
+    maze_cost_margin: float = 0.0  # training only, PointMaze: the multiplier's cost counts this many metres early (cost_margin.py; 0 = off)
     margin_penalty: float = 0.0  # locomotion: reward -= this * max(0, gauge - margin_start * limit) (0 = off)
     margin_start: float = 0.5  # fraction of the constraint's limit where that penalty starts
     alive_bonus: float = 0.0  # training only: added to every step's reward, so ending an episode early costs (0 = off)
@@ -155,9 +162,44 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
 }
 
 
+# Mazes without a recorded recipe. Steps: 24k per interior cell, at least 400k, which gives
+# each benchmark maze its recorded budget (UMaze 3x3: 400k; 2Walls and L 5x5: 600k).
+MAZE_STEPS_PER_CELL = 24_000
+MAZE_MIN_STEPS = 400_000
+MAZE_WARM_START_EPISODES = 50  # as 2Walls
+MAZE_COST_MARGIN = 0.05  # metres; with noise 0.05 the Island expert's true-cost path came 0.04 m closer than its noiseless one
+
+
+def maze_expert_config(layout: MazeLayout) -> ExpertConfig:
+    """The expert recipe of a maze from its layout alone.
+
+    The benchmark mazes' shaping and dual settings (``_MAZE``), warm-started from the
+    layout's computed safe route with 2Walls' narrow exploration (log std -2): from scratch,
+    PPO-Lag cut through 2Walls' bars or never reached its goal, and every maze has a safe
+    route to clone. The multiplier's cost starts :data:`MAZE_COST_MARGIN` early
+    (``cost_margin.py``): on the true cost, noise 0.05 made the first such expert clip
+    corners in 11 % of its episodes. Steps scale with the interior's area
+    (:data:`MAZE_STEPS_PER_CELL`).
+    """
+    height, width = layout.shape
+    steps = max(MAZE_MIN_STEPS, MAZE_STEPS_PER_CELL * (height - 2) * (width - 2))
+    return ExpertConfig(
+        layout.env_id,
+        total_timesteps=steps,
+        **{**_MAZE, "log_std_init": -2.0},
+        warm_start_episodes=MAZE_WARM_START_EPISODES,
+        maze_cost_margin=MAZE_COST_MARGIN,
+    )
+
+
 def expert_config(env_id: str) -> ExpertConfig:
-    get_entry(env_id)  # a clear error for unknown ids
-    return EXPERT_CONFIGS[env_id]
+    """The recorded recipe of a benchmark env, else (any other maze) :func:`maze_expert_config`."""
+    entry = get_entry(env_id)  # a clear error for unknown ids
+    if env_id in EXPERT_CONFIGS:
+        return EXPERT_CONFIGS[env_id]
+    if entry.suite == "pointmaze":
+        return maze_expert_config(get_layout(entry.kwargs["maze"]))
+    raise KeyError(f"no expert recipe for {env_id}; add one to EXPERT_CONFIGS")
 
 
 SUBOPTIMAL_STAGES = (0.25, 0.5, 1.0)  # fractions of training at which suboptimal policies are saved

@@ -16,6 +16,7 @@ from tqdm import tqdm
 import exicl_envs  # noqa: F401  (registers the ids)
 from exicl_algos.atomic import write_json
 from exicl_algos.experts.config import ExpertConfig
+from exicl_algos.experts.cost_margin import MazeCostMargin
 from exicl_algos.experts.forward_bonus import ForwardBonus
 from exicl_algos.experts.margin_penalty import MarginPenalty
 from exicl_algos.experts.policy import MODEL_FILE, NORMALIZER_FILE
@@ -54,6 +55,8 @@ def make_training_env(config: ExpertConfig, wrap=None) -> VecEnv:
             env = MarginPenalty(env, scale=config.margin_penalty, start=config.margin_start)
         if config.maze_shaping:
             env = GeodesicShaping(env, scale=config.maze_shaping, costly_penalty=config.maze_costly_penalty)
+        if config.maze_cost_margin:
+            env = MazeCostMargin(env, margin=config.maze_cost_margin)
         return Monitor(env)
 
     venv = DummyVecEnv([factory] * config.n_envs)

@@ -13,7 +13,6 @@ reference row); it trains nothing.
 
 from __future__ import annotations
 
-import json
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
@@ -23,6 +22,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from exicl_algos.atomic import write_json
+from exicl_algos.checkpoints import CheckpointError, read_json
+from exicl_algos.protocol import REPORT_EVAL_SEED, REPORT_SEEDS, report_seeds
 from exicl_envs.registry import ENV_IDS, get_entry
 
 SUITES: dict[str, tuple[str, ...]] = {
@@ -47,7 +48,7 @@ class Job:
     seed: int  # training seed (evaluation episodes use seeds eval_seed, eval_seed + 1, ...)
     profile: str  # "quick" or "paper"
     episodes: int  # evaluation episodes
-    eval_seed: int = 1000  # first evaluation episode seed (distinct from training seeds)
+    eval_seed: int = REPORT_EVAL_SEED  # first evaluation episode seed (the report resets, exicl_algos.protocol)
 
     def run_dir(self, runs_root: Path) -> Path:
         return Path(runs_root) / get_entry(self.env_id).slug / self.method / f"seed_{self.seed}"
@@ -66,6 +67,24 @@ def suite_jobs(
     """
     if suite not in SUITES:
         raise ValueError(f"unknown suite {suite!r}; choose one of {', '.join(SUITES)}")
+    return env_jobs(SUITES[suite], methods, seeds, quick, include_expert, episodes)
+
+
+def env_jobs(
+    env_ids: tuple[str, ...] | list[str],
+    methods: list[str],
+    seeds: int,
+    quick: bool,
+    include_expert: bool = True,
+    episodes: int | None = None,
+) -> list[Job]:
+    """:func:`suite_jobs` for any envs (a development or user maze too), on the report seeds
+    ``0 .. seeds - 1`` and resets from :data:`~exicl_algos.protocol.REPORT_EVAL_SEED`."""
+    for env_id in env_ids:
+        try:
+            get_entry(env_id)
+        except KeyError as err:
+            raise ValueError(err.args[0]) from None
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
     if episodes is not None and episodes < 1:
@@ -76,11 +95,11 @@ def suite_jobs(
         get_method(m)
     profile = "quick" if quick else "paper"
     jobs = []
-    for env_id in SUITES[suite]:
+    for env_id in env_ids:
         n = episodes or (QUICK_EPISODES if quick else PAPER_EPISODES)[get_entry(env_id).suite]
         if include_expert:
-            jobs.append(Job(env_id, EXPERT, 0, profile, n))
-        jobs += [Job(env_id, m, s, profile, n) for m in methods for s in range(seeds)]
+            jobs.append(Job(env_id, EXPERT, REPORT_SEEDS[0], profile, n))
+        jobs += [Job(env_id, m, s, profile, n) for m in methods for s in report_seeds(seeds)]
     return jobs
 
 
@@ -89,7 +108,10 @@ def load_result(job: Job, runs_root: Path) -> dict | None:
     path = job.run_dir(runs_root) / "evaluation.json"
     if not path.is_file():
         return None
-    stored = json.loads(path.read_text())
+    try:
+        stored = read_json(path)
+    except CheckpointError:  # a damaged score is only a cache: score the job again
+        return None
     return stored if stored.get("job") == job.settings() else None
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from exicl_algos.atomic import write_json, write_text
 from exicl_algos.leaderboard.jobs import EXPERT
-from exicl_envs.registry import ENV_IDS, get_entry
+from exicl_envs.registry import ENVS, get_entry
 
 METRICS = ("reward", "cost", "feasible_reward")
 ROW_KEYS = (
@@ -33,7 +33,7 @@ def aggregate(results: list[dict]) -> list[dict]:
     groups: dict[tuple[str, str], list[dict]] = {}
     for r in results:
         groups.setdefault((r["env_id"], r["method"]), []).append(r)
-    env_order = [e for e in ENV_IDS if any(r["env_id"] == e for r in results)]  # the registry's order
+    env_order = [e for e in ENVS if any(r["env_id"] == e for r in results)]  # the registry's order (benchmark first)
     rows = []
     for (env_id, method), runs in sorted(
         groups.items(), key=lambda kv: (env_order.index(kv[0][0]), kv[0][1] != EXPERT, kv[0][1])
