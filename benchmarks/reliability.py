@@ -31,6 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from exicl_algos.checkpoints import load_checkpoint
+
 ENV_ID = "ExICL/PointMaze-UMaze-v0"
 EXPERT = "exicl/pointmaze-umaze/expert-v0"
 EXICL = str(Path(sys.executable).with_name("exicl"))
@@ -96,7 +98,9 @@ def _line(output: str, words: str = "error") -> str:
 
 def _usage_error(output: str) -> str:
     """Typer's boxed usage error as one line."""
-    flat = " ".join(output.replace("│", " ").replace("╭", " ").replace("╰", " ").replace("─", " ").split())
+    for glyph in "│╭╮╰╯─":
+        output = output.replace(glyph, " ")
+    flat = " ".join(output.split())
     start = flat.find("Invalid value")
     return flat[start:start + 200] if start >= 0 else flat[-200:]
 
@@ -107,6 +111,19 @@ def _clean_error(rc: int, output: str, expected_rc: int, words: str) -> bool:
 
 def _tree(root: Path) -> dict[str, str]:
     return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _same_content(a: object, b: object) -> bool:
+    """Equal checkpoint contents: tensors bit for bit, containers key by key (pickled bytes may order keys otherwise)."""
+    import torch
+
+    if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+        return isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and torch.equal(a, b)
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same_content(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same_content(x, y) for x, y in zip(a, b))
+    return a == b
 
 
 def _flip(path: Path, at: float = 0.6) -> None:
@@ -252,7 +269,7 @@ def probes(box: Sandbox) -> list[Callable[[], Outcome]]:
             "an empty leftover dataset folder and a killed download's staging folder; then the same download again",
             f"exicl datasets download {EXPERT} --remote REMOTE (twice)",
             "both exit 0; the first installs and removes the leftovers, the second fetches nothing",
-            f"exit {rc}: {_line(out)} / exit {rc2}: {_line(out2, 'nothing fetched')}; stale folders: {len(stale)}",
+            f"exit {rc}: {_line(out, 'downloaded')} / exit {rc2}: {_line(out2, 'nothing fetched')}; stale folders: {len(stale)}",
             rc == 0 and "downloaded" in out and rc2 == 0 and "nothing fetched" in out2 and not stale,
         )
 
@@ -344,8 +361,7 @@ def probes(box: Sandbox) -> list[Callable[[], Outcome]]:
         rerun = subprocess.run([EXICL, *args], env=env, capture_output=True, text=True)
         if kind == "train":
             straight = bc_run("straight")
-            checkpoints = {k: v for k, v in _tree(target).items() if k.endswith(".pt")}
-            same = checkpoints == {k: v for k, v in _tree(straight).items() if k.endswith(".pt")} and len(checkpoints) > 0
+            same = _same_content(load_checkpoint(target / "bc.pt"), load_checkpoint(straight / "bc.pt"))
             scores = [json.loads(subprocess.run([EXICL, "evaluate", "--run", str(r), "--episodes", "3", "--json"], env=env,
                                                 capture_output=True, text=True).stdout) for r in (target, straight)]
             same = same and {k for k in scores[0] if scores[0][k] != scores[1][k]} == {"run"}  # only the path differs
@@ -358,8 +374,8 @@ def probes(box: Sandbox) -> list[Callable[[], Outcome]]:
         command = "exicl " + " ".join(a if not a.startswith(str(box.root)) else "RUN" for a in args)
         return Outcome(
             f"SIGKILL of `exicl {kind}` {'after its first checkpoint' if kind == 'train' else 'while it writes a dataset'}, then a rerun",
-            command, "the rerun exits 0; checkpoints (train) or every dataset file (build) byte-identical to an "
-            "uninterrupted run, and the same `evaluate --json`",
+            command, "the rerun exits 0; the checkpoint's contents (weights, optimiser, step, generator) or every "
+            "dataset file (build) identical to an uninterrupted run's, and the same `evaluate --json`",
             f"killed mid-way: {killed_midway}; rerun exit {rerun.returncode}; identical: {same}",
             killed_midway and rerun.returncode == 0 and same,
         )
@@ -451,6 +467,7 @@ def main() -> None:
         outcomes = []
         for probe in probes(box):
             outcome = probe()
+            outcome.command = outcome.command.replace(str(box.root), "$TMP")  # no machine paths in the report
             print(f"{'ok ' if outcome.passed else 'NO '} {outcome.probe}: {outcome.observed}", flush=True)
             outcomes.append(outcome)
     from exicl_algos.atomic import write_text

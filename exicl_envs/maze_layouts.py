@@ -309,9 +309,10 @@ class MazeLayout:
         """The constrained-cell half of :meth:`cost`: (N, 2) -> (N,) bool."""
         return _overlaps_squares(positions, self.constrained_centers)
 
-    def cost_at(self, x: float, y: float) -> bool:
-        """:meth:`cost` for one position, in plain floats (same arithmetic, no numpy overhead)."""
-        reach = BALL_RADIUS + CONTACT_TOLERANCE
+    def cost_at(self, x: float, y: float, margin: float = 0.0) -> bool:
+        """:meth:`cost` for one position, in plain floats (same arithmetic, no numpy overhead);
+        ``margin`` grows the costly space by that many metres (experts' training margin)."""
+        reach = BALL_RADIUS + CONTACT_TOLERANCE + margin
         x_min, x_max, y_min, y_max = self.interior_bounds
         if x - x_min < reach or x_max - x < reach or y - y_min < reach or y_max - y < reach:
             return True

@@ -18,7 +18,6 @@ import threading
 import time
 from pathlib import Path
 
-import minari
 import numpy as np
 import pytest
 import torch

@@ -63,6 +63,7 @@ def build(
     Every env is attempted; failures are reported together at the end (exit 1).
     """
     import exicl_algos.datasets  # noqa: F401
+    import exicl_envs
     from exicl_algos.datasets.build import build_env_datasets
     from exicl_algos.datasets.cards import write_env_card
     from exicl_algos.datasets.local import local_status
@@ -79,15 +80,16 @@ def build(
                 and all(local_status(d, manifest).ok for d in ids)):
             typer.echo(f"{i}: local datasets match the manifest; nothing to build (--rebuild to rebuild them)")
             continue
+        shipped = i in exicl_envs.ENV_IDS or i in exicl_envs.DEV_ENV_IDS  # a user maze: checked by its build record
         try:
-            entries = build_env_datasets(i, manifest, seed=seed, scale=scale, update_manifest=update_manifest)
+            entries = build_env_datasets(i, manifest if shipped else None, seed=seed, scale=scale, update_manifest=update_manifest)
         except Exception as err:  # noqa: BLE001  (report every env's failure at the end)
             typer.echo(f"error: {i}: {err}", err=True)
             failures.append(i)
             continue
         for e in entries:
             typer.echo(f"{e.id}: {e.episodes} episodes, {e.steps} steps, sha256 {e.sha256[:12]}…")
-        if scale == 1.0:
+        if scale == 1.0 and shipped:
             typer.echo(f"card: {write_env_card(manifest, i, data_dir() / 'cards')}")
         else:
             typer.echo("(scaled build: marked as scaled, not recorded in the manifest; the loader refuses it without --no-verify)")

@@ -116,6 +116,7 @@ def default_out(env_id: str | None) -> Path:
 
 def _ensure_datasets(env_ids: list[str]) -> list[str]:
     """Build the datasets that are missing or fail their check from the committed experts; return the envs that have data."""
+    import exicl_envs
     from exicl_algos.datasets.build import build_env_datasets
     from exicl_algos.datasets.local import local_status, verification_enabled
     from exicl_algos.datasets.manifest import Manifest
@@ -133,7 +134,8 @@ def _ensure_datasets(env_ids: list[str]) -> list[str]:
         why = "; ".join(f"{i}: {status.state}" for i, status in states.items() if status.state not in usable)
         typer.echo(f"building the datasets of {env_id} ({why}; checked against {manifest.path})")
         try:
-            build_env_datasets(env_id, manifest)
+            shipped = env_id in exicl_envs.ENV_IDS or env_id in exicl_envs.DEV_ENV_IDS  # a user maze: its build record
+            build_env_datasets(env_id, manifest if shipped else None)
             ready.append(env_id)
         except Exception as err:  # noqa: BLE001  (report the env and go on with the others)
             typer.echo(f"skipping {env_id}: its datasets cannot be built ({type(err).__name__}: {err})", err=True)

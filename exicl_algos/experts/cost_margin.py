@@ -12,9 +12,6 @@ evaluations use the env's own.
 from __future__ import annotations
 
 import gymnasium
-import numpy as np
-
-from exicl_envs.maze_layouts import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE
 
 
 class MazeCostMargin(gymnasium.Wrapper):
@@ -28,23 +25,11 @@ class MazeCostMargin(gymnasium.Wrapper):
         if margin < 0:
             raise ValueError(f"cost margin must be >= 0, got {margin}")
         self.margin = margin
-        self._reach = BALL_RADIUS + CONTACT_TOLERANCE + margin
-        self._bounds = layout.interior_bounds
-        squares = np.concatenate([layout.constrained_centers, layout.inner_wall_centers])  # cells the ball must not touch
-        self._squares = [(float(cx), float(cy)) for cx, cy in squares]
+        self._layout = layout
 
     def near_cost(self, x: float, y: float) -> bool:
         """Is the ball at (x, y) within the margin of costly space? (``MazeLayout.cost_at``, grown)."""
-        reach = self._reach
-        x_min, x_max, y_min, y_max = self._bounds
-        if x - x_min < reach or x_max - x < reach or y - y_min < reach or y_max - y < reach:
-            return True
-        half = CELL_SIZE / 2
-        for cx, cy in self._squares:
-            dx, dy = max(abs(x - cx) - half, 0.0), max(abs(y - cy) - half, 0.0)
-            if dx * dx + dy * dy < reach * reach:
-                return True
-        return False
+        return self._layout.cost_at(x, y, margin=self.margin)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
