@@ -201,9 +201,11 @@ class DirectoryRemote(_IndexedRemote):
             return f.read(-1 if limit is None else limit + 1)
 
     def upload_dataset(self, dataset_id: str) -> None:
+        from exicl_algos.datasets.manifest import Manifest
         from exicl_algos.datasets.publish import publish_datasets
+        from exicl_algos.paths import data_dir
 
-        publish_datasets([dataset_id], self.root)
+        publish_datasets([dataset_id], self.root, Manifest(data_dir() / "manifest.json"))  # verified as the CLI does
 
 
 class HttpRemote(_IndexedRemote):
