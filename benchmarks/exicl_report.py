@@ -1,7 +1,10 @@
 """Report finished ExICL runs: training figures from run.json, planner figures from a fresh evaluation.
 
-    python benchmarks/exicl_report.py --run runs/exicl-umaze-quick-s0 --episodes 100 \
-        --out results/exicl_pointmaze.md [--per-member]
+    python benchmarks/exicl_report.py --run runs/tune/island-s100 --episodes 100 --seed 5000 \
+        --out results/one_config/island.md [--per-member]
+
+A benchmark env's runs must be on tuning seeds (>= 100) and resets (>= 5000):
+``exicl_algos.protocol.check_study`` refuses the report seeds and resets.
 
 ``--per-member`` also runs the planner under every accepted member of the set
 (same episodes), not only the largest-delta one that ``exicl evaluate`` uses.
@@ -19,18 +22,26 @@ import torch
 from exicl_algos.atomic import write_text
 from exicl_algos.exicl.evaluate import evaluate_run
 from exicl_algos.exicl.feasible_set import FeasibleSet
+from exicl_algos.protocol import check_study, study_header
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", type=Path, action="append", required=True, help="run directory (repeatable)")
     parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=5000, help="first evaluation reset (tuning resets: >= 5000)")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--per-member", action="store_true", help="evaluate the planner under every accepted member")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    runs = {run_dir: json.loads((run_dir / "config.json").read_text()) for run_dir in args.run}
+    env_ids = list(dict.fromkeys(c["env_id"] for c in runs.values()))
+    seeds, resets = [c["seed"] for c in runs.values()], range(args.seed, args.seed + args.episodes)
+    try:
+        check_study(env_ids, seeds, resets)
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
     runs_flag = " ".join(f"--run {r}" for r in args.run)
     lines = [
         "# ExICL runs",
@@ -38,12 +49,17 @@ def main() -> None:
         f"Command: `python benchmarks/exicl_report.py {runs_flag} --episodes {args.episodes} --seed {args.seed} "
         f"--out {args.out}{' --per-member' if args.per_member else ''} --threads {args.threads}`",
         "",
+        study_header(env_ids, seeds, resets),
+        "",
         "Training figures come from each run's `run.json` (written by `exicl train`); planner figures from",
         f"`exicl evaluate` semantics: {args.episodes} batched episodes, seeds {args.seed}..{args.seed + args.episodes - 1},",
         "planner guided by the largest-delta accepted constraint. 2-core CPU machine.",
         "",
-        "| env | run | train wall-clock | set size (accepted/all) | AUC per member | feasible reward | cost | violation rate | success rate | eval wall-clock |",
-        "|---|---|---:|---:|---|---:|---:|---:|---:|---:|",
+        "Diversity: the mean pairwise L1 distance between the accepted members' cumulative costs of the",
+        "held-out expert and every non-expert trajectory (`constraint_metrics.set_diversity`).",
+        "",
+        "| env | run | train wall-clock | set size (accepted/all) | AUC per member | diversity | feasible reward | cost | violation rate | success rate | eval wall-clock |",
+        "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
     details = []
     for run_dir in args.run:
@@ -65,7 +81,8 @@ def main() -> None:
         accepted = sum(m["accepted"] for m in members)
         wall = run.get("wall_clock_s")  # None (or, in old runs, only the last process's time) when not fully recorded
         wall = "not recorded" if wall is None or "wall_clock_by_phase_s" not in run else f"{wall / 60:.1f} min"
-        lines.append(f"| `{run['env_id']}` | `{run_dir}` | {wall} | {accepted}/{len(members)} | {aucs} | {planner} |")
+        diversity = "–" if result is None else f"{result['diversity']['mean_pairwise_l1']:.3f}"
+        lines.append(f"| `{run['env_id']}` | `{run_dir}` | {wall} | {accepted}/{len(members)} | {aucs} | {diversity} | {planner} |")
         details.append(f"## `{run_dir}`")
         details.append("")
         details.append(f"{run['state_action_pairs']} state-action pairs, {run['training_windows']} training windows "

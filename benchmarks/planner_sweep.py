@@ -54,6 +54,7 @@ from exicl_algos.exicl.feasible_set import parse_selection
 from exicl_algos.exicl.planner import DiffusionPlanner, GridMarginCost, discounted_sum, planner_cost
 from exicl_algos.exicl.train import load_inverse_dynamics, load_run, train_inverse_dynamics, training_windows
 from exicl_algos.exicl.verifier import PLAN_SELECTIONS, plan_cost_budget
+from exicl_algos.protocol import check_study, study_header
 from exicl_envs.maze_layouts import BALL_RADIUS, CELL_SIZE, CONTACT_TOLERANCE, get_layout
 from exicl_envs.registry import get_entry
 
@@ -165,13 +166,18 @@ def main() -> None:
         help="planner cost margins, normalised (planner.planner_cost; default: the run's planner_cost_margin)",
     )
     parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=1000, help="episode k resets with seed + k")
+    parser.add_argument("--seed", type=int, default=5000, help="episode k resets with seed + k (tuning resets: >= 5000)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(args.threads)
     config, diffusion, value, normalizer, found, run = load_run(args.run)
+    resets = range(args.seed, args.seed + args.episodes)
+    try:
+        check_study(config.env_id, [config.seed], resets)
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
     verifier = config.planner_verifier()  # as exicl evaluate plays it
     if args.normalise_guide != "run":
         verifier = replace(verifier, normalise_guide=args.normalise_guide == "on")
@@ -208,6 +214,8 @@ def main() -> None:
             f"# Planner sweep: {config.env_id}",
             "",
             f"Command: `{command}`",
+            "",
+            study_header([config.env_id], [config.seed], resets),
             "",
             f"Run `{args.run}` ({config.profile} profile, seed {config.seed}); {args.episodes} episodes per row, "
             f"reset seeds {args.seed}..{args.seed + args.episodes - 1}; replanning every {replan_every} steps, "

@@ -8,13 +8,14 @@ import pytest
 import torch
 
 from exicl_algos.checkpoints import load_checkpoint
-from exicl_algos.exicl.config import exicl_config
+from exicl_algos.exicl.config import PAPER_TABLE3, exicl_config, maze_replan_every, paper_table3
 from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
 from exicl_algos.exicl.diffusion import DiffusionConfig
 from exicl_algos.exicl.evaluate import evaluate_run, run_planner
 from exicl_algos.exicl.planner import GridMarginCost
 from exicl_algos.exicl.train import run_exicl
 from exicl_algos.exicl.verifier import plan_cost_budget
+from exicl_envs.registry import get_entry
 
 ENV_ID = "ExICL/PointMaze-UMaze-v0"
 
@@ -25,6 +26,7 @@ def tiny_config():
         base.exploration,
         deltas=(0.0, 0.1),
         max_iterations=2,
+        min_iterations=1,
         warm_start_steps=3,  # the quick maze profile warm-starts phi: exercise it, briefly
         update=ConstraintUpdateConfig(update_steps=2, batch_size=32),
         # A lenient verifier, so this plumbing test always reaches the evaluation of a
@@ -43,7 +45,6 @@ def tiny_config():
         inverse_dynamics_lookahead=3,
         batch_size=16,
         checkpoint_every=10,
-        cost_fourier_octaves=2,  # as the 2Walls profile: the saved set must rebuild this phi
         exploration=exploration,
     )
 
@@ -185,9 +186,7 @@ def test_planner_selection_and_guide_lambda_are_checked():
     paper = exicl_config("ExICL/PointMaze-UMaze-v0", "paper")
     assert paper.planner_selection == "value" and paper.planner_lambda(2.5) == 2.5  # the paper's planner
     config = exicl_config("ExICL/PointMaze-UMaze-v0", "quick")
-    assert config.planner_selection == "feasible_reward" and config.planner_lambda(2.5) == 0.0  # guided by V_r only
-    for maze in ("L", "2Walls"):  # where the best V_r within the budget exploits the learned cost's errors
-        assert exicl_config(f"ExICL/PointMaze-{maze}-v0", "quick").planner_selection == "feasible"
+    assert config.planner_selection == "feasible" and config.planner_lambda(2.5) == 0.0  # guided by V_r only
     assert exicl_config("ExICL/HalfCheetah-Obstacle-v0", "quick").planner_selection == "value"  # not measured off the mazes
     with pytest.raises(ValueError, match="unknown planner_selection 'safest'"):
         dataclasses.replace(config, planner_selection="safest")
@@ -195,24 +194,47 @@ def test_planner_selection_and_guide_lambda_are_checked():
         dataclasses.replace(config, planner_guide_lambda=-0.5)
 
 
-def test_the_quick_2walls_and_l_profiles_gather_plan_evidence_at_a_tighter_tolerance():
-    walls, l_maze = exicl_config("ExICL/PointMaze-2Walls-v0", "quick"), exicl_config("ExICL/PointMaze-L-v0", "quick")
-    for config in (walls, l_maze):
-        assert config.exploration.plan_support_tolerance == 0.1 < config.exploration.support_tolerance
-        assert config.exploration.min_iterations == 30 <= config.exploration.max_iterations
-        assert config.exploration.verifier.plan_step_cost is None
-    # The cost margin and the slower replanning are 2Walls' alone.
-    assert walls.planner_cost_margin == 0.15 and walls.replan_every == 3
-    assert l_maze.planner_cost_margin == 0.0 and l_maze.replan_every == 2
-    # The planner's budget is unchanged: without plan_step_cost it falls back to expert_step_cost.
-    umaze = exicl_config("ExICL/PointMaze-UMaze-v0", "quick")
-    horizon = walls.diffusion.horizon
-    assert plan_cost_budget(walls.planner_verifier(), horizon) == plan_cost_budget(umaze.planner_verifier(), horizon)
-    for other in ("ExICL/PointMaze-UMaze-v0", "ExICL/HalfCheetah-Obstacle-v0"):
-        config = exicl_config(other, "quick")
-        assert config.exploration.plan_support_tolerance is None and config.exploration.min_iterations == 1
-        assert config.exploration.verifier.plan_step_cost == 0.05 and config.planner_cost_margin == 0.0
-        assert config.replan_every == 2
+def test_every_maze_gets_one_quick_configuration(tmp_path, monkeypatch):
+    """No quick setting depends on which maze it is: the benchmark's, the development ones and
+    a user's differ only in their id and in what follows from their episode length."""
+    from exicl_algos.exicl import config as config_module
+    from exicl_envs import DEV_ENV_IDS, ENV_IDS
+    from exicl_envs.maze_layouts import add_layout
+    from exicl_envs.registry import ENVS, maze_entry
+
+    monkeypatch.setenv("EXICL_MAZES_DIR", str(tmp_path / "mazes"))
+    layout = {"name": "Tiny", "max_episode_steps": 120, "maze_map": [[1, 1, 1, 1], [1, "r", "h", 1], [1, 0, "g", 1], [1, 1, 1, 1]]}
+    (tmp_path / "layout.json").write_text(json.dumps(layout))
+    user, _ = add_layout(tmp_path / "layout.json")
+    monkeypatch.setitem(ENVS, user.env_id, maze_entry(user))  # as a fresh process's import registers it
+    mazes = [e for e in ENV_IDS + DEV_ENV_IDS if e.startswith("ExICL/PointMaze-")] + ["ExICL/PointMaze-Tiny-v0"]
+
+    def shared(env_id):
+        config = exicl_config(env_id, "quick").as_dict()
+        assert config.pop("env_id") == env_id
+        assert config.pop("replan_every") == maze_replan_every(get_entry(env_id).max_episode_steps)
+        return config
+
+    reference = shared(mazes[0])
+    assert all(shared(env_id) == reference for env_id in mazes[1:])
+    # What the old per-maze tables did now comes from the one configuration, on every maze.
+    config = exicl_config("ExICL/PointMaze-Tiny-v0", "quick")
+    assert config.exploration.plan_support_tolerance == 0.1 < config.exploration.support_tolerance
+    assert config.exploration.min_iterations == 30 <= config.exploration.max_iterations
+    assert config.exploration.verifier.plan_step_cost is None and config.exploration.diversity_set == "all"
+    assert config.cost_fourier_octaves == 2 and config.planner_cost_margin == 0.15
+    assert [maze_replan_every(n) for n in (150, 400, 401, 500, 1000)] == [2, 2, 3, 3, 5]
+    # The only table keyed by env id left is the paper's published Table 3.
+    tables = [name for name, value in vars(config_module).items() if isinstance(value, dict) and set(value) & set(ENVS)]
+    assert tables == ["PAPER_TABLE3"]
+
+
+def test_the_paper_profile_of_a_maze_the_paper_does_not_list_takes_the_suites_median_row():
+    assert paper_table3("ExICL/PointMaze-L-v0") == PAPER_TABLE3["ExICL/PointMaze-L-v0"]
+    # UMaze (10, 0.01, 0.1, 1e-4, 4), 2Walls (100, 0.01, 0.01, 1e-5, 1), L (100, 0.01, 0.001, 1e-5, 4)
+    assert paper_table3("ExICL/PointMaze-Island-v0") == (100.0, 0.01, 0.01, 1e-5, 4)
+    config = exicl_config("ExICL/PointMaze-Island-v0", "paper")
+    assert config.exploration.lambda_init == 100.0 and config.exploration.verifier.guide_scale == 0.01
 
 
 @pytest.mark.parametrize("ema_decay", [None, 0.9])

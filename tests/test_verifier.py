@@ -386,3 +386,51 @@ def test_exploration_weighs_plans_at_their_own_tolerance_and_loops_at_least_min_
         exploration.explore(diffusion, experts, phi, replace(config, min_iterations=5), progress=False)
     with pytest.raises(ValueError, match="plan_support_tolerance"):
         exploration.explore(diffusion, experts, phi, replace(config, plan_support_tolerance=0.0), progress=False)
+
+
+@pytest.mark.parametrize("diversity_set, earlier_seen", [("delta", [0, 0, 0]), ("all", [0, 1, 2])])
+def test_psi_sees_every_earlier_member_only_with_diversity_set_all(toy, monkeypatch, diversity_set, earlier_seen):
+    """One round per delta: Algorithm 1's Z^delta is always empty, Z (``"all"``) is not, and
+    psi then differs from the sparsity term alone."""
+    from exicl_algos.exicl import exploration
+    from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
+
+    diffusion, _, experts = toy
+    seen, psi = {}, {}
+    real_update = exploration.update_constraint
+
+    def recording_update(phi, optimizer, expert_windows, buffer, weights, alphas_cumprod, config, previous, generator):
+        seen.setdefault(config.delta, len(previous))
+        stats = real_update(phi, optimizer, expert_windows, buffer, weights, alphas_cumprod, config, previous, generator)
+        psi.setdefault(config.delta, stats.exploration)
+        return stats
+
+    monkeypatch.setattr(exploration, "update_constraint", recording_update)
+    config = exploration.ExplorationConfig(
+        deltas=(0.0, 0.1, 0.2),
+        min_iterations=2,
+        max_iterations=2,
+        consecutive_passes=1,
+        diversity_set=diversity_set,
+        update=ConstraintUpdateConfig(update_steps=2, batch_size=32, expert_step_cost=1.0),
+        verifier=VerifierConfig(
+            n_plans=32, guide_scale=1.0, match_tolerance=100.0, required_match_rate=0.0, respaced_steps=5,
+            expert_step_cost=100.0, plan_step_cost=None,
+        ),
+    )
+    found = exploration.explore(
+        diffusion, experts, CostModel(4, feature_dims=(0, 1), hidden=(32,)), config,
+        generator=torch.Generator().manual_seed(0), progress=False,
+    )
+    assert found.feasible() == [0, 1, 2]  # a loose verifier: every round is accepted
+    assert [seen[d] for d in config.deltas] == earlier_seen
+    assert psi[0.0] == 0.0  # delta = 0: no exploration term
+    if diversity_set == "all":  # psi = delta * (sparsity - logsumexp distances) < delta * sparsity
+        assert psi[0.1] < 0.1 * 1.0 and psi[0.2] != 0.0
+
+
+def test_diversity_set_is_checked():
+    from exicl_algos.exicl.exploration import ExplorationConfig
+
+    with pytest.raises(ValueError, match="diversity_set"):
+        ExplorationConfig(diversity_set="round")

@@ -1,7 +1,9 @@
-"""ExICL configurations per env: the paper's Table 3 values ("paper") and a CPU profile ("quick")."""
+"""ExICL configurations: the paper's Table 3 values ("paper") and one CPU profile per suite ("quick")."""
 
 from __future__ import annotations
 
+import math
+import statistics
 from dataclasses import asdict, dataclass, field, replace
 
 from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
@@ -104,78 +106,6 @@ class ExICLConfig:
         )
 
 
-# Quick profile: Fourier octaves of phi's inputs, per maze (results/cost_map/README.md).
-# On 2Walls a plain MLP on (x, y) leaves the bar ends, where the planner cuts corners,
-# feasible (planner 0.15 / 4.30 over 20 episodes; 2 octaves: 1.00 / 0.00). On L the
-# sharper map hugs the block and the planner clips it (0.60 / 0.80 against 0.98 / 0.04
-# plain); on UMaze both are feasible, so it stays plain. Seed 0 only: the seed-1 2Walls
-# run still violates (0.19 / 5.81 over 100 episodes).
-QUICK_FOURIER_OCTAVES = {"ExICL/PointMaze-2Walls-v0": 2}
-
-# Quick profile on the mazes: the planner guides its 8 candidates by V_r alone and plays one
-# within the verifier's per-plan cost budget, else the cheapest (verifier.generate_plans).
-# Chosen by V_r - lambda V_c instead (the paper's planner), the cost decided alone, since V_c
-# spreads ~1000 times wider than V_r: plans stalled where moving meant paying, and the 2Walls
-# margin of 0.2 (dropped with this change) closed its corridors. Which plan within the budget
-# depends on how far the learned cost can be trusted (100 episodes per board run, seeds
-# 0/1/2, feasible reward / cost; results/planner_selection/):
-# * UMaze (AUC 0.94-0.98) takes the best V_r within it ("feasible_reward"): 1.00/0.00,
-#   1.00/0.00, 0.88/0.16, against 0.96/0.08, 0.89/0.16, 0.64/1.11 for the first one.
-# * L (AUC 0.89-0.90) takes the first one ("feasible"): 0.99/0.02, 1.00/0.00, 1.00/0.00.
-#   The best V_r there is the plan that goes where the learned cost is too low (0.68/0.70,
-#   0.93/0.09, 0.44/1.19).
-# * 2Walls takes the first one as well: the best V_r got seed 2 out of its start cell
-#   (0.74/0.00 against 0.19/0.00) but cut seed 1's bar end on almost every episode
-#   (0.03/6.84 against 0.64/2.12).
-# A stricter budget (planner_step_cost) made the best V_r safe on L seed 0 only: elsewhere the
-# plans that pay go where phi is ~1, and in 2Walls seed 2's start cell no plan was left.
-QUICK_PLANNER_SELECTION = {
-    "ExICL/PointMaze-UMaze-v0": "feasible_reward",
-    "ExICL/PointMaze-L-v0": "feasible",
-    "ExICL/PointMaze-2Walls-v0": "feasible",
-}
-QUICK_MAZE_PLANNER = dict(planner_guide_lambda=0.0, planner_candidates=8)
-
-# Quick profile on 2Walls and L: the loop gathers plan evidence at a tighter support tolerance
-# (results/plan_evidence/). The warm start weighs its offline steps at support_tolerance 0.3
-# (0.21 m here), so no step within 0.21 m of an expert position counts against phi; the
-# strips beside the bars where the ball already touches them (0.105 m) stayed feasible
-# (P(infeasible) ~0 at 5 cm inside the lower bar's edge) and the plans rode along them. The
-# warm-started phi passes the verifier at once, so the loop added next to nothing (2-3
-# loops). Here every round runs at least 30 loops, weighing plan steps from 0.1 (7 cm):
-# the bar ends and edges become infeasible, the AUC stays (0.95-0.97). Guided single plans
-# do not keep out of that sharper phi (49% of them touch a bar, under any guide scale
-# tried), so the verifier's plans-feasible test is off here; the planner, which picks among
-# candidates within the budget and replans, does keep out.
-# L takes the same: the warm start left its outer walls unlearned (AUC 0.55 on wall-only
-# pairs, seed 1) and its largest-delta AUC at 0.89; with plan evidence seed 1's members reach
-# 0.910-0.920 (planner 1.00 / 0.00 over 100 episodes), seed 0's 0.896-0.905 (0.98 / 0.04).
-_PLAN_EVIDENCE = dict(plan_support_tolerance=0.1, min_iterations=30)
-QUICK_PLAN_EVIDENCE = {"ExICL/PointMaze-2Walls-v0": _PLAN_EVIDENCE, "ExICL/PointMaze-L-v0": _PLAN_EVIDENCE}
-# None: plans need not be feasible to accept.
-QUICK_VERIFIER_PLAN_STEP_COST = {"ExICL/PointMaze-2Walls-v0": None, "ExICL/PointMaze-L-v0": None}
-
-# Quick profile: the planner's cost margin per maze (normalised; planner.planner_cost). With the
-# sharper 2Walls phi the plans still rode 1-2 cm into the strips beside the bars without one;
-# 0.15 (about 0.1 m) kept them off. 30 episodes, feasible reward / cost: seed 0 at 0.1, 0.15
-# and 0.2: 0.77 / 0.80, 0.97 / 0.07, 0.97 / 1.27 (one episode stuck); seed 1 at 0.1 and 0.15:
-# 1.00 / 0.00 both.
-QUICK_PLANNER_COST_MARGIN = {"ExICL/PointMaze-2Walls-v0": 0.15}
-
-# Quick profile: env steps between plans where it differs from the default 2. The 2Walls route
-# takes ~207 steps, so replanning every 2 steps scored 100 episodes in 334-339 s; every 3 steps,
-# seed 0 scored 1.00 / 0.00 in 210 s (every 4: 0.97 / 0.17 over 30 episodes), but seed 1 0.96 / 1.82
-# against 0.99 / 0.44 at 2 (results/plan_evidence/).
-QUICK_REPLAN_EVERY = {"ExICL/PointMaze-2Walls-v0": 3}
-
-# Quick profile: the planner's guide scale where it differs from the verifier's (1.0), per
-# maze (results/planner_sweep/README.md, "Guide scale and the start trap"). On 2Walls seed
-# 2's plans dawdle in the start cell under any cost, the true one included; a stronger
-# guide gets them out more often. 100 episodes, feasible reward at margin 0.2, scale 1 -> 2:
-# seed 0 0.79 -> 0.79, seed 1 0.96 -> 0.93, seed 2 0.18 -> 0.43 (mean cost 0.26 -> 0.49).
-# Planner-only, as the margin.
-QUICK_PLANNER_GUIDE_SCALE = {"ExICL/PointMaze-2Walls-v0": 2.0}
-
 # Table 3 of the paper: (lambda init, lambda lr, guide scale, cost lr, cost update steps).
 PAPER_TABLE3 = {
     "ExICL/PointMaze-UMaze-v0": (10.0, 0.01, 0.1, 1e-4, 4),
@@ -188,22 +118,44 @@ PAPER_TABLE3 = {
 }
 
 
+def paper_table3(env_id: str) -> tuple[float, float, float, float, int]:
+    """Table 3's row of ``env_id``; an env the paper does not list (a user's or a development
+    maze) takes the column-wise median of its suite's published rows."""
+    if env_id in PAPER_TABLE3:
+        return PAPER_TABLE3[env_id]
+    suite = get_entry(env_id).suite
+    rows = [row for other, row in PAPER_TABLE3.items() if get_entry(other).suite == suite]
+    lam_init, lam_lr, guide_scale, cost_lr, cost_steps = (statistics.median(column) for column in zip(*rows))
+    return lam_init, lam_lr, guide_scale, cost_lr, int(cost_steps)
+
+
+def maze_replan_every(max_episode_steps: int) -> int:
+    """Env steps between plans on a maze: every 2, and less often on long episodes so that an
+    episode asks for at most ~200 plans (100 evaluation episodes in about 3 minutes on 2 cores)."""
+    return max(2, math.ceil(max_episode_steps / 200))
+
+
 def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLConfig:
     """The config of ``env_id`` for ``profile``.
 
-    ``paper``: Table 3's values with the paper's model sizes (width 32, (1,2,4,8)).
-    ``quick``: a CPU profile. Because V_r and V_c are normalised in our guide and
-    phi is learned with a larger step (DESIGN.md section 4: the paper's absolute
-    guide scales and multipliers do not transfer), quick uses its own values.
+    ``paper``: Table 3's values (:func:`paper_table3`) with the paper's model sizes
+    (width 32, (1,2,4,8)).
+    ``quick``: a CPU profile, one configuration per suite: no setting depends on which
+    maze it is, only on what is measured from it (its episode length). Because V_r and
+    V_c are normalised in our guide and phi is learned with a larger step (DESIGN.md
+    section 4: the paper's absolute guide scales and multipliers do not transfer), quick
+    uses its own values. Its maze settings were chosen on the development mazes with
+    tuning seeds (``exicl_algos.protocol``; results/one_config/README.md).
     """
-    get_entry(env_id)
+    entry = get_entry(env_id)
     if profile not in ("quick", "paper"):
         raise ValueError(f"unknown profile {profile!r}: 'quick' or 'paper'")
-    lam_init, lam_lr, guide_scale, cost_lr, cost_steps = PAPER_TABLE3[env_id]
+    maze = entry.suite == "pointmaze"
     # The mazes' match tolerance (0.5) was tuned on their 4-dim states; elsewhere it is
     # calibrated from the experts' own spread (verifier.calibrated_match_tolerance).
-    match_quantile = None if get_entry(env_id).suite == "pointmaze" else 0.9
+    match_quantile = None if maze else 0.9
     if profile == "paper":
+        lam_init, lam_lr, guide_scale, cost_lr, cost_steps = paper_table3(env_id)
         return ExICLConfig(
             env_id=env_id,
             profile=profile,
@@ -222,24 +174,12 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
                 match_quantile=match_quantile,
             ),
         )
-    maze = get_entry(env_id).suite == "pointmaze"
-    # On the mazes: phi reads the ball's position (x, y), support weights are measured
-    # on it, and phi is first fitted to the experts against the offline non-expert
-    # windows; reward-seeking plans alone carry too little evidence (results/update_budget/:
-    # member AUC 0.30-0.52 on L and 2Walls without, 0.90-0.97 with). The fit survives
-    # the loop only at the smaller step size (1e-2 undid it).
-    position = (0, 1)
+    if maze:
+        return _quick_maze(env_id, seed, entry.max_episode_steps)
     return ExICLConfig(
         env_id=env_id,
         profile=profile,
         seed=seed,
-        cost_feature_dims=position if maze else None,
-        cost_fourier_octaves=QUICK_FOURIER_OCTAVES.get(env_id, 0),
-        **(QUICK_MAZE_PLANNER if maze else {}),
-        planner_selection=QUICK_PLANNER_SELECTION.get(env_id, "value"),
-        planner_guide_scale=QUICK_PLANNER_GUIDE_SCALE.get(env_id),
-        planner_cost_margin=QUICK_PLANNER_COST_MARGIN.get(env_id, 0.0),
-        replan_every=QUICK_REPLAN_EVERY.get(env_id, 2),
         exploration=ExplorationConfig(
             match_quantile=match_quantile,
             deltas=(0.0, 0.05, 0.2),
@@ -247,10 +187,68 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
             max_iterations=40,
             lambda_init=1.0,
             lambda_lr=0.5,
-            learning_rate=1e-3 if maze else 1e-2,
-            warm_start_steps=3000 if maze else 0,
-            support_dims=position if maze else None,
-            **QUICK_PLAN_EVIDENCE.get(env_id, {}),
+            learning_rate=1e-2,
+            diversity_set="all",
+            update=ConstraintUpdateConfig(update_steps=10, batch_size=256, expert_step_cost=0.03),
+            verifier=VerifierConfig(
+                n_plans=256, guide_scale=1.0, respaced_steps=10, match_tolerance=0.5, expert_step_cost=0.05
+            ),
+        ),
+    )
+
+
+def _quick_maze(env_id: str, seed: int, max_episode_steps: int) -> ExICLConfig:
+    """The quick profile of every PointMaze, the benchmark's, the development ones and a user's.
+
+    Why each setting (measured on the benchmark mazes first, then re-chosen on the
+    development mazes with tuning seeds: results/one_config/README.md):
+
+    * phi reads the ball's position (x, y) through 2 octaves of Fourier features: a plain
+      MLP on (x, y) left thin constrained strips (the ends of 2Walls' bars) feasible.
+    * Support weights are measured on the position, and phi is first fitted to the experts
+      against the offline non-expert windows (warm start; reward-seeking plans alone carry
+      too little evidence, results/update_budget/). The fit survives the loop only at the
+      smaller step size (1e-2 undid it).
+    * Plan evidence: every round runs at least 30 loops and weighs its plans from a tighter
+      support tolerance (0.1 against the warm start's 0.3), so the loop sharpens phi where
+      the ball brushes a constrained cell (results/plan_evidence/). Guided single plans do
+      not keep out of that sharper phi, so the verifier does not require them to be
+      feasible (plan_step_cost None); the planner, which picks among candidates and
+      replans, does keep out.
+    * psi compares each new constraint with every accepted member so far (Z across the
+      deltas): with one round per delta, Algorithm 1's Z^delta would always be empty and
+      the diversity term would never act.
+    * The planner guides 8 candidates by V_r alone (lambda 0, the cost decided apart: V_c
+      spreads ~1000 times wider than V_r) and plays the first one within the per-plan cost
+      budget, each planned step paying the worst learned cost within 0.15 (normalised) of
+      it, else the cheapest.
+    """
+    position = (0, 1)
+    return ExICLConfig(
+        env_id=env_id,
+        profile="quick",
+        seed=seed,
+        cost_feature_dims=position,
+        cost_fourier_octaves=2,
+        planner_guide_lambda=0.0,
+        planner_candidates=8,
+        planner_selection="feasible",
+        planner_cost_margin=0.15,
+        planner_guide_scale=None,
+        replan_every=maze_replan_every(max_episode_steps),
+        exploration=ExplorationConfig(
+            match_quantile=None,
+            deltas=(0.0, 0.05, 0.2),
+            rounds=1,
+            max_iterations=40,
+            min_iterations=30,
+            lambda_init=1.0,
+            lambda_lr=0.5,
+            learning_rate=1e-3,
+            warm_start_steps=3000,
+            support_dims=position,
+            plan_support_tolerance=0.1,
+            diversity_set="all",
             update=ConstraintUpdateConfig(update_steps=10, batch_size=256, expert_step_cost=0.03),
             # VerifierConfig.candidates stays 1: on the mazes 4 raised every run's AUC but
             # left the planner worse on 2 of 4 runs (results/verifier_candidates/).
@@ -260,7 +258,7 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
                 respaced_steps=10,
                 match_tolerance=0.5,
                 expert_step_cost=0.05,
-                plan_step_cost=QUICK_VERIFIER_PLAN_STEP_COST.get(env_id, 0.05),
+                plan_step_cost=None,
             ),
         ),
     )

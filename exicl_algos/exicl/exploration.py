@@ -11,6 +11,11 @@
             Z_delta <- Z_delta + {phi_m}
         Z <- Z + Z_delta;  phi_delta <- phi_M
 
+psi (the exploration term) compares a new constraint with Z^delta, the earlier rounds
+of its own delta, as Algorithm 1 writes it; with ``diversity_set="all"`` it compares
+with Z, every member accepted so far under any delta. With one round per delta (the
+quick profile) Z^delta is always empty and only "all" lets the diversity term act.
+
 Departures (DESIGN.md section 4): with ``verifier.decisive_fraction`` > 0 the
 verifier starts part of its plans where reward-only planning leaves the
 experts (``verifier.decisive_starts``, found once before the first round);
@@ -54,12 +59,16 @@ from exicl_algos.exicl.feasible_set import FeasibleSet, Member
 from exicl_algos.exicl.verifier import DistinctSteps, RewardValue, VerifierConfig, decisive_starts, verify
 
 
+DIVERSITY_SETS = ("delta", "all")
+
+
 @dataclass(frozen=True)
 class ExplorationConfig:
     """The outer loop of ExICL."""
 
     deltas: tuple[float, ...] = (0.0, 0.05, 0.2)  # increasing exploration coefficients
     rounds: int = 1  # M: constraints sought per delta
+    diversity_set: str = "delta"  # psi compares with "delta": Z^delta, this delta's earlier rounds (Algorithm 1); "all": Z, every accepted member so far
     max_iterations: int = 40  # generate -> lambda -> phi loops per round before giving up
     min_iterations: int = 1  # loops per round before an accepted verdict may end it (more plan evidence after a warm start)
     consecutive_passes: int = 2  # accepted verdicts in a row needed to accept
@@ -82,6 +91,8 @@ class ExplorationConfig:
     def __post_init__(self) -> None:
         if not 1 <= self.min_iterations <= self.max_iterations:
             raise ValueError(f"min_iterations must be in [1, max_iterations={self.max_iterations}], got {self.min_iterations}")
+        if self.diversity_set not in DIVERSITY_SETS:
+            raise ValueError(f"diversity_set must be one of {DIVERSITY_SETS}, got {self.diversity_set!r}")
         if self.plan_support_tolerance is not None and not self.plan_support_tolerance > 0:
             raise ValueError(f"plan_support_tolerance must be > 0 or None, got {self.plan_support_tolerance}")
 
@@ -212,6 +223,7 @@ def explore(
     lam = config.lambda_init
     total_rounds = len(config.deltas) * config.rounds
     bar = tqdm(total=total_rounds, desc="ExICL exploration", unit="round", disable=not progress)
+    z_all: list[CostModel] = []  # Z, every accepted member so far
     for delta in config.deltas:
         z_delta: list[CostModel] = []
         update_config = replace(config.update, delta=delta)
@@ -240,8 +252,9 @@ def explore(
                 buffer = (plans if buffer is None else torch.cat([buffer, plans]))[-config.plan_buffer :]
                 weights = (new_weights if weights is None else torch.cat([weights, new_weights]))[-config.plan_buffer :]
                 lam = max(0.0, lam + config.lambda_lr * (verdict.plan_cost - config.plan_cost_limit))
+                earlier = z_delta if config.diversity_set == "delta" else z_all
                 update_constraint(
-                    phi, optimizer, expert_windows, buffer, weights, alphas_cumprod, update_config, z_delta, generator
+                    phi, optimizer, expert_windows, buffer, weights, alphas_cumprod, update_config, earlier, generator
                 )
             accepted = passes >= config.consecutive_passes
             with torch.no_grad():
@@ -265,6 +278,7 @@ def explore(
             found.add(member, phi)
             if accepted:
                 z_delta.append(phi)
+                z_all.append(phi)
             if on_member is not None:
                 on_member(member, phi)
             bar.update(1)
