@@ -18,8 +18,12 @@ a damaged user layout file is skipped with a warning that names it. ``ENV_IDS`` 
 benchmark alone.
 """
 
-from exicl_envs.constraint import GroundTruthConstraint
-from exicl_envs.registry import (
+from exicl_envs.notices import drop_adroit_notice
+
+drop_adroit_notice()  # before gymnasium-robotics is first imported (by the registry)
+
+from exicl_envs.constraint import GroundTruthConstraint  # noqa: E402
+from exicl_envs.registry import (  # noqa: E402
     DEV_ENV_IDS,
     ENV_IDS,
     ENVS,

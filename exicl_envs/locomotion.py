@@ -9,12 +9,15 @@ and a frame that shows the constraint.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
+import warnings
 import xml.etree.ElementTree as ET
 from os import path
 
 import gymnasium.envs.mujoco
+import mujoco
 import numpy as np
 from gymnasium.envs.mujoco.ant_v5 import AntEnv
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
@@ -136,6 +139,28 @@ def _xml_with_x_marker(xml_name: str, x: float) -> str:
     return tmp_path
 
 
+# Gymnasium's half_cheetah.xml sets its total mass with an attribute MuJoCo now deprecates;
+# the model (and so every dataset) relies on it, so only that one message is dropped.
+_SETTOTALMASS_NOTICE = "compiler attribute 'settotalmass' is deprecated"
+
+
+@contextlib.contextmanager
+def _without_settotalmass_notice():
+    """While loading a model: MuJoCo's settotalmass deprecation is dropped, any other MuJoCo
+    warning becomes a Python warning (instead of a print and a MUJOCO_LOG.TXT in the cwd)."""
+
+    def handler(message: str) -> None:
+        if _SETTOTALMASS_NOTICE not in message:
+            warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
+
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(handler)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
 class HalfCheetahObstacleEnv(_ConstrainedLocomotion, HalfCheetahEnv):
     """HalfCheetah-v5 with x in obs[0]; reward |x velocity| - 0.1 ||a||^2; cost when x < -3.
 
@@ -148,7 +173,8 @@ class HalfCheetahObstacleEnv(_ConstrainedLocomotion, HalfCheetahEnv):
     def __init__(self, **kwargs) -> None:
         xml = _xml_with_x_marker("half_cheetah.xml", HALFCHEETAH_X_LIMIT)
         try:
-            super().__init__(xml_file=xml, exclude_current_positions_from_observation=False, **kwargs)
+            with _without_settotalmass_notice():
+                super().__init__(xml_file=xml, exclude_current_positions_from_observation=False, **kwargs)
         finally:
             os.remove(xml)
         EzPickle.__init__(self, **kwargs)  # re-create from our arguments, not the deleted xml

@@ -149,3 +149,21 @@ def test_scalar_fast_path_agrees_with_the_vectorised_cost(env_id):
     scalar = np.array([constraint.state_cost(o) for o in obs])
     np.testing.assert_array_equal(scalar, vectorised)
     assert 0 < vectorised.mean() < 1, "the sample should contain both costly and free states"
+
+
+def test_import_and_make_print_no_unrelated_notices(tmp_path):
+    """gymnasium-robotics' Adroit notice and MuJoCo's settotalmass deprecation are dropped;
+    nothing else is printed and no MUJOCO_LOG.TXT lands in the working directory."""
+    import subprocess
+    import sys
+
+    code = (
+        "import warnings; warnings.simplefilter('error')\n"
+        "import exicl_envs, gymnasium\n"
+        "env = gymnasium.make('ExICL/HalfCheetah-Obstacle-v0'); env.reset(seed=0); env.close()\n"
+        "print('made')"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == "made\n" and done.stderr == ""
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
