@@ -101,13 +101,13 @@ def _fake_board(monkeypatch, tmp_path):
     monkeypatch.setattr(jobs, "run_jobs", scored)
 
 
-def test_leaderboard_for_one_development_maze_writes_beside_the_committed_tables(monkeypatch, tmp_path):
+def test_leaderboard_for_one_development_maze_writes_into_its_results_store(monkeypatch, tmp_path):
     _fake_board(monkeypatch, tmp_path)
     slug = exicl_envs.get_entry(DEV).slug
     result = runner.invoke(app, ["leaderboard", "--env", DEV, "--methods", "bc", "--seeds", "2", "--quick", "--no-figures"])
     assert result.exit_code == 0, result.output
-    assert not (tmp_path / "results" / "leaderboard.md").exists()
-    table = json.loads((tmp_path / "results" / "dev" / slug / "leaderboard.json").read_text())
+    assert not (tmp_path / "results").exists()  # the committed boards are written only with --out
+    table = json.loads((tmp_path / "runs" / "leaderboard-quick" / slug / "leaderboard.json").read_text())
     assert table["stamp"]["envs"] == [DEV] and table["stamp"]["seeds"] == [0, 1] and table["stamp"]["suite"] is None
     assert [(r["env_id"], r["method"]) for r in table["rows"]] == [(DEV, EXPERT), (DEV, "bc")]
 
@@ -117,9 +117,15 @@ def test_leaderboard_for_one_development_maze_writes_beside_the_committed_tables
     assert unknown.exit_code != 0 and "unknown ExICL env id" in unknown.output
 
 
-def test_one_benchmark_env_does_not_overwrite_the_suite_tables_either(monkeypatch, tmp_path):
+def test_a_board_without_out_never_writes_into_results(monkeypatch, tmp_path):
     _fake_board(monkeypatch, tmp_path)
     result = runner.invoke(app, ["leaderboard", "--env", L, "--methods", "bc", "--seeds", "1", "--quick", "--no-figures"])
     assert result.exit_code == 0, result.output
-    assert Path(tmp_path / "results" / "env" / "pointmaze-l" / "leaderboard.md").is_file()
-    assert not (tmp_path / "results" / "leaderboard.md").exists()
+    assert (tmp_path / "runs" / "leaderboard-quick" / "pointmaze-l" / "leaderboard.md").is_file()
+    suite = runner.invoke(app, ["leaderboard", "--suite", "pointmaze", "--methods", "bc", "--seeds", "1", "--no-figures"])
+    assert suite.exit_code == 0, suite.output
+    assert (tmp_path / "runs" / "leaderboard" / "leaderboard.md").is_file()
+    assert not (tmp_path / "results").exists()
+    chosen = runner.invoke(app, ["leaderboard", "--env", L, "--methods", "bc", "--seeds", "1", "--out", "results", "--no-figures"])
+    assert chosen.exit_code == 0, chosen.output
+    assert (tmp_path / "results" / "leaderboard.md").is_file()

@@ -25,7 +25,7 @@ _VERSIONED = ("exicl", "torch", "gymnasium", "gymnasium-robotics", "minari", "mu
 def leaderboard(
     suite: Optional[str] = typer.Option(None, help="pointmaze (default), mujoco, highway or all"),
     env_id: Optional[str] = typer.Option(
-        None, "--env", help="one env instead of a suite (any maze; tables go to results/dev/<slug> unless --out)"
+        None, "--env", help="one env instead of a suite (any maze)"
     ),
     methods: Optional[list[str]] = typer.Option(None, "--methods", help="methods (repeatable; default: exicl, bc, icsdice)"),
     seeds: int = typer.Option(len(REPORT_SEEDS), min=1, help="training seeds per (env, method): 0, 1, ..."),
@@ -34,7 +34,8 @@ def leaderboard(
         None, min=1, help="evaluation episodes per job (default 100 PointMaze / 10 MuJoCo / 100 highway; --quick 20 / 2 / 10)"
     ),
     out: Optional[Path] = typer.Option(
-        None, help="where leaderboard.{md,csv,json} and figures/ go (default results/; with --env results/dev/<slug> or results/env/<slug>)"
+        None, help="where leaderboard.{md,csv,json} and figures/ go (default: the results store, with --env its <slug>/; "
+        "the committed boards take an explicit --out results/...)"
     ),
     runs: Optional[Path] = typer.Option(None, help="results store (default runs/leaderboard[-quick])"),
     workers: int = typer.Option(2, min=1, help="jobs at once (a process pool, one torch thread per job, so results do not depend on it)"),
@@ -62,8 +63,8 @@ def leaderboard(
             jobs = env_jobs([env_id], methods, seeds, quick, episodes=episodes)
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
-    out = out or default_out(env_id)
     runs_root = runs or Path("runs") / ("leaderboard-quick" if quick else "leaderboard")
+    out = out or default_out(env_id, runs_root)
     if no_verify:
         from exicl_algos.datasets.local import NO_VERIFY_ENV
 
@@ -104,14 +105,14 @@ def leaderboard(
         raise typer.Exit(1)
 
 
-def default_out(env_id: str | None) -> Path:
-    """results/ for a suite; a single env's tables go beside it, so the committed
-    results/leaderboard.* (the benchmark suites) are never overwritten by one env's."""
+def default_out(env_id: str | None, runs_root: Path) -> Path:
+    """The results store for a suite, its ``<slug>/`` for one env: a board run without
+    ``--out`` never overwrites the committed ones in ``results/``."""
     if env_id is None:
-        return Path("results")
-    from exicl_envs.registry import ENV_IDS, get_entry
+        return runs_root
+    from exicl_envs.registry import get_entry
 
-    return Path("results") / ("env" if env_id in ENV_IDS else "dev") / get_entry(env_id).slug
+    return runs_root / get_entry(env_id).slug
 
 
 def _ensure_datasets(env_ids: list[str]) -> list[str]:
