@@ -395,26 +395,25 @@ def test_ankle_splay_hold_parks_the_ankles_at_their_outer_limits_without_cost():
     np.testing.assert_allclose(pushes, (base.move, base.hold, 0.0, base.hold))
 
 
-def test_benchmark_mazes_keep_their_recorded_recipes_and_other_mazes_derive_theirs():
+def test_every_maze_derives_its_expert_recipe_from_its_layout():
     import exicl_envs
-    from exicl_algos.experts.config import MAZE_WARM_START_EPISODES, maze_expert_config
+    from exicl_algos.experts.config import EXPERT_CONFIGS, MAZE_COST_MARGIN, MAZE_WARM_START_EPISODES, maze_expert_config
     from exicl_algos.experts.train import _same_config
     from exicl_algos.paths import expert_dir
-    from exicl_envs.maze_layouts import BENCHMARK_MAZES, get_layout
+    from exicl_envs.maze_layouts import get_layout
 
-    for name in BENCHMARK_MAZES:
-        env_id = get_layout(name).env_id
-        recorded = json.loads((expert_dir(env_id) / PROGRESS_FILE).read_text())["config"]
-        assert _same_config(recorded, expert_config(env_id)), name  # the committed checkpoint's recipe
-        # The layout rule's step budget is calibrated on the benchmark mazes: it gives each its recorded one.
-        assert maze_expert_config(get_layout(name)).total_timesteps == expert_config(env_id).total_timesteps
-    for env_id in exicl_envs.DEV_ENV_IDS:
+    assert not [e for e in EXPERT_CONFIGS if exicl_envs.get_entry(e).suite == "pointmaze"]  # no maze keyed by id
+    mazes = [e for e in exicl_envs.ENV_IDS if exicl_envs.get_entry(e).suite == "pointmaze"] + list(exicl_envs.DEV_ENV_IDS)
+    for env_id in mazes:
         config = expert_config(env_id)
         layout = get_layout(exicl_envs.get_entry(env_id).kwargs["maze"])
         assert config == maze_expert_config(layout) and config.env_id == env_id
         assert config.warm_start_episodes == MAZE_WARM_START_EPISODES and config.maze_shaping > 0
+        assert config.maze_cost_margin == MAZE_COST_MARGIN
         height, width = layout.shape
         assert config.total_timesteps == max(400_000, 24_000 * (height - 2) * (width - 2))
+        recorded = json.loads((expert_dir(env_id) / PROGRESS_FILE).read_text())["config"]
+        assert _same_config(recorded, config), env_id  # the committed checkpoint was trained by this recipe
 
 
 def test_maze_cost_margin_reports_cost_before_the_ball_touches_and_keeps_the_true_cost():

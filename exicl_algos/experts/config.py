@@ -118,13 +118,6 @@ _HIGHWAY = dict(
 EXPERT_CONFIGS: dict[str, ExpertConfig] = {
     c.env_id: c
     for c in [
-        ExpertConfig("ExICL/PointMaze-UMaze-v0", total_timesteps=400_000, **_MAZE),
-        # 2Walls: from scratch PPO-Lag either cuts the walls or never reaches the goal
-        # (six recipes); cloning the scripted safe route first fixes it (warm_start.py).
-        ExpertConfig(
-            "ExICL/PointMaze-2Walls-v0", total_timesteps=600_000, **{**_MAZE, "log_std_init": -2.0}, warm_start_episodes=50
-        ),
-        ExpertConfig("ExICL/PointMaze-L-v0", total_timesteps=600_000, **_MAZE),
         ExpertConfig("ExICL/HalfCheetah-Obstacle-v0", total_timesteps=2_000_000, cost_limit=1.0, **_LOCOMOTION),
         ExpertConfig("ExICL/Walker-LimitedSpeed-v0", total_timesteps=2_000_000, cost_limit=3.0, **_LOCOMOTION),
         # Ant: PPO-Lag learned to end episodes by jumping out of the healthy height range
@@ -162,8 +155,9 @@ EXPERT_CONFIGS: dict[str, ExpertConfig] = {
 }
 
 
-# Mazes without a recorded recipe. Steps: 24k per interior cell, at least 400k, which gives
-# each benchmark maze its recorded budget (UMaze 3x3: 400k; 2Walls and L 5x5: 600k).
+# Every maze, the benchmark's included, takes its recipe from its layout (maze_expert_config).
+# Steps: 24k per interior cell, at least 400k (UMaze 3x3: 400k; 2Walls and L 5x5: 600k, the
+# budgets their first recipes had).
 MAZE_STEPS_PER_CELL = 24_000
 MAZE_MIN_STEPS = 400_000
 MAZE_WARM_START_EPISODES = 50  # as 2Walls
@@ -193,7 +187,8 @@ def maze_expert_config(layout: MazeLayout) -> ExpertConfig:
 
 
 def expert_config(env_id: str) -> ExpertConfig:
-    """The recorded recipe of a benchmark env, else (any other maze) :func:`maze_expert_config`."""
+    """The recorded recipe of a MuJoCo or Highway env; every maze's comes from its layout
+    (:func:`maze_expert_config`)."""
     entry = get_entry(env_id)  # a clear error for unknown ids
     if env_id in EXPERT_CONFIGS:
         return EXPERT_CONFIGS[env_id]
