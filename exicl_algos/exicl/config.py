@@ -142,8 +142,8 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
     (width 32, (1,2,4,8)).
     ``quick``: a CPU profile, one configuration per suite: no setting depends on which
     maze it is, only on what is measured from it (its episode length). Because V_r and
-    V_c are normalised in our guide and phi is learned with a larger step (DESIGN.md
-    section 4: the paper's absolute guide scales and multipliers do not transfer), quick
+    V_c are normalised in our guide and phi is learned with a larger step (docs/exicl.md:
+    the paper's absolute guide scales and multipliers do not transfer), quick
     uses its own values. Its maze settings were chosen on the development mazes with
     tuning seeds (``exicl_algos.protocol``; results/one_config/README.md).
     """

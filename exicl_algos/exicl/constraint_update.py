@@ -5,7 +5,7 @@ The paper's objective over noised windows tau^i = q(tau^i | tau^0):
     max  E_{D^E}[sum_i log phi(tau*^i, i)] - E_{D^P}[sum_i log phi(tau_hat^i, i)] - psi
     psi = delta * E_{D^P}[ sum_t |1 - phi| - logsumexp_{phi~ in Z} sum_t |phi~ - phi| ]
 
-Departures (DESIGN.md section 4, measured in the feasibility prototype):
+Departures (docs/exicl.md; measured in a 2-D feasibility prototype):
 
 * **Restoring force on expert data.** The bare objective has none: phi drifts
   down everywhere, expert windows end with a high V_c and the verifier never

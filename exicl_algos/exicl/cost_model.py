@@ -6,7 +6,7 @@ V_c = sum_t gamma^t c_t. The diffusion step i is an explicit input, so the same
 model scores clean data (i = 0) and the noisy intermediate plans met during
 guided denoising.
 
-Departures from the paper, and why (DESIGN.md section 4 "feasibility prototype"):
+Departures from the paper, and why (docs/exicl.md; measured in a 2-D feasibility prototype):
 
 * An MLP over one step (plus a step embedding) instead of a U-Net over the
   window: the constraints of this benchmark are per-state, an MLP makes maps

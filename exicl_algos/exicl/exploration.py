@@ -16,7 +16,7 @@ of its own delta, as Algorithm 1 writes it; with ``diversity_set="all"`` it comp
 with Z, every member accepted so far under any delta. With one round per delta (the
 quick profile) Z^delta is always empty and only "all" lets the diversity term act.
 
-Departures (DESIGN.md section 4): with ``verifier.decisive_fraction`` > 0 the
+Departures (docs/exicl.md): with ``verifier.decisive_fraction`` > 0 the
 verifier starts part of its plans where reward-only planning leaves the
 experts (``verifier.decisive_starts``, found once before the first round);
 acceptance needs ``consecutive_passes``

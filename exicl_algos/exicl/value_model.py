@@ -5,7 +5,7 @@ guide is evaluated on noisy intermediate plans), to predict the discounted
 return from the window's first step *to the end of the episode* (gamma 0.99).
 With sparse rewards a window-only return is zero almost everywhere; the
 return to the episode's end is what tells plans that head for the goal apart
-(DESIGN.md section 4).
+(docs/exicl.md).
 """
 
 from __future__ import annotations

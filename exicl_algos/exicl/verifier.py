@@ -61,7 +61,7 @@ converged (measured on UMaze: members accepted at plan cost 7.7 whose planner
 then took the shortcut). The numbers
 come back with the verdict, not just the verdict.
 
-Departures from the paper (DESIGN.md section 4): V_r and V_c enter the guide
+Departures from the paper (docs/exicl.md): V_r and V_c enter the guide
 divided by fixed scales so that lambda * V_c cannot dwarf V_r, and each plan's
 guide gradient is norm-clipped; the paper's absolute guide scales do not transfer.
 """
