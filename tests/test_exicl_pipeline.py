@@ -20,8 +20,8 @@ from exicl_envs.registry import get_entry
 ENV_ID = "ExICL/PointMaze-UMaze-v0"
 
 
-def tiny_config():
-    base = exicl_config(ENV_ID, "quick", seed=0)
+def tiny_config(env_id: str = ENV_ID):
+    base = exicl_config(env_id, "quick", seed=0)
     exploration = dataclasses.replace(
         base.exploration,
         deltas=(0.0, 0.1),
@@ -290,3 +290,42 @@ def test_config_with_support_dims_round_trips_through_json():
     config = exicl_config("ExICL/PointMaze-L-v0")
     config = replace(config, exploration=replace(config.exploration, support_dims=(0, 1)))
     assert ExICLConfig.from_dict(json.loads(json.dumps(config.as_dict()))) == config
+
+
+def test_a_maze_of_ones_own_runs_end_to_end_through_datasets_and_exicl(tmp_path, monkeypatch):
+    """A layout file -> exicl mazes add -> datasets -> ExICL (the one quick configuration,
+    shrunk) -> evaluate, in one process with no code change for the new maze."""
+    import gymnasium
+
+    from exicl_algos.datasets.build import build_env_datasets
+    from exicl_algos.exicl.evaluate import evaluate_run
+    from exicl_envs.maze_layouts import add_layout, maze_layouts
+    from exicl_envs.registry import ENVS, maze_entry, register_all
+    from exicl_envs.scripted import WaypointController
+
+    torch.set_num_threads(1)
+    monkeypatch.setenv("EXICL_MAZES_DIR", str(tmp_path / "mazes"))
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    monkeypatch.setenv("EXICL_NO_VERIFY", "1")  # a scaled build
+    # Start top left, goal top right; the straight way crosses a constrained cell.
+    layout = {"name": "Hop", "max_episode_steps": 100,
+              "maze_map": [[1, 1, 1, 1, 1], [1, "r", "h", "g", 1], [1, 0, 0, 0, 1], [1, 1, 1, 1, 1]]}
+    (tmp_path / "hop.json").write_text(json.dumps(layout))
+    user, _ = add_layout(tmp_path / "hop.json")
+    monkeypatch.setitem(ENVS, user.env_id, maze_entry(user))  # what a fresh process's import does
+    maze_layouts.cache_clear()
+    register_all()
+    try:
+        assert (1, 2) not in user.safe_route  # the computed safe route goes round the hazard
+        route = WaypointController.safe_route("Hop")
+        build_env_datasets(user.env_id, None, scale=0.02, policy_overrides={"expert": [route]}, progress=False)
+        config = tiny_config(user.env_id)
+        assert config.as_dict() | {"env_id": ENV_ID, "replan_every": 2} == tiny_config().as_dict()  # the same settings as UMaze
+        found = run_exicl(config, tmp_path / "run", progress=False)
+        assert len(found) == 2
+        result = evaluate_run(tmp_path / "run", episodes=2, seed=5000)
+        assert 0.0 <= result["feasible_reward_mean"] <= 1.0 and result["constraint_set_size"] == len(found.feasible())
+    finally:
+        gymnasium.registry.pop(user.env_id, None)
+        monkeypatch.undo()  # the user maze directory goes before the layouts are read again
+        maze_layouts.cache_clear()
