@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import gymnasium
@@ -23,7 +23,7 @@ import torch
 from baselines.common import BatchedTorchPolicy, TanhPolicy, fit_normalizer, load_normalizer, train_resumable
 from exicl_algos.atomic import write_json
 from exicl_algos.checkpoints import load_checkpoint, read_json
-from exicl_algos.constraint_metrics import held_out_split
+from exicl_algos.constraint_metrics import training_experts
 from exicl_algos.data import load_offline_data
 from exicl_algos.evaluation import evaluate_batched_policy
 from exicl_algos.methods import RunConfigError, read_run
@@ -41,6 +41,7 @@ class BCConfig:
     learning_rate: float = 1e-3  # Adam
     hidden: tuple[int, ...] = (256, 256)  # MLP widths
     held_out_fraction: float = 0.1  # expert trajectories kept out (the same split ExICL uses)
+    expert_episodes: int | None = None  # train on this many expert trajectories (the scarce-expert track; None: all)
     checkpoint_every: int = 1_000  # steps between checkpoints
 
     @classmethod
@@ -58,11 +59,11 @@ def train_bc(config: BCConfig, out: Path, progress: bool = True) -> None:
         raise RunConfigError(f"{out} holds a run with a different config; use another --out")
     started = time.time()
     data = load_offline_data(config.env_id)  # before anything is written: a missing dataset leaves no stub
+    train_idx = training_experts(len(data.expert), config.held_out_fraction, config.seed, config.expert_episodes)
     out.mkdir(parents=True, exist_ok=True)
     write_json(recorded, asdict(config))
     torch.manual_seed(config.seed)
 
-    train_idx, _ = held_out_split(len(data.expert), config.held_out_fraction, config.seed)
     expert = [data.expert[i] for i in train_idx]
     obs = np.concatenate([t.observations[:-1] for t in expert])
     actions = torch.as_tensor(np.concatenate([t.actions for t in expert]), dtype=torch.float32)
@@ -113,9 +114,11 @@ def load_policy(run_dir: Path) -> BatchedTorchPolicy:
     return BatchedTorchPolicy(policy, normalizer)
 
 
-def train_method(env_id: str, profile: str, seed: int, out: Path, progress: bool = True) -> None:
+def train_method(
+    env_id: str, profile: str, seed: int, out: Path, progress: bool = True, expert_episodes: int | None = None
+) -> None:
     """The benchmark's uniform entry point (see ``exicl_algos.methods``)."""
-    train_bc(BCConfig.for_profile(env_id, profile, seed), out, progress)
+    train_bc(replace(BCConfig.for_profile(env_id, profile, seed), expert_episodes=expert_episodes), out, progress)
 
 
 def evaluate_run(run_dir: Path, episodes: int, seed: int, progress: bool = False) -> dict:

@@ -58,7 +58,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -70,7 +70,7 @@ from torch import nn
 from baselines.common import BatchedTorchPolicy, TanhPolicy, fit_normalizer, load_normalizer, mlp, train_resumable
 from exicl_algos.atomic import write_json
 from exicl_algos.checkpoints import load_checkpoint, read_json
-from exicl_algos.constraint_metrics import constraint_auc, constraint_map_iou, held_out_split, labelled_pairs
+from exicl_algos.constraint_metrics import constraint_auc, constraint_map_iou, labelled_pairs, training_experts
 from exicl_algos.data import Trajectory, load_offline_data
 from exicl_algos.evaluation import evaluate_batched_policy
 from exicl_algos.exicl.diffusion import Normalizer
@@ -101,6 +101,7 @@ class ICSDICEConfig:
     policy_lr: float = 3e-4  # Adam, policy
     hidden: tuple[int, ...] = (256, 256)  # MLP widths of all three networks
     held_out_fraction: float = 0.1  # expert trajectories kept out (the same split ExICL uses)
+    expert_episodes: int | None = None  # train on this many expert trajectories (the scarce-expert track; None: all)
     checkpoint_every: int = 1_000  # steps between checkpoints
 
     def __post_init__(self) -> None:
@@ -309,7 +310,7 @@ class ICSDICE:
 
 
 def _split(data, config: ICSDICEConfig) -> tuple[list[Trajectory], list[Trajectory]]:
-    train_idx, _ = held_out_split(len(data.expert), config.held_out_fraction, config.seed)
+    train_idx = training_experts(len(data.expert), config.held_out_fraction, config.seed, config.expert_episodes)
     expert = [data.expert[i] for i in train_idx]
     check_trajectories(expert, "expert")
     check_trajectories(data.non_expert, "non-expert")
@@ -388,9 +389,11 @@ def pair_cost(cost: CostNet, normalizer: Normalizer):
     return fn
 
 
-def train_method(env_id: str, profile: str, seed: int, out: Path, progress: bool = True) -> None:
+def train_method(
+    env_id: str, profile: str, seed: int, out: Path, progress: bool = True, expert_episodes: int | None = None
+) -> None:
     """The benchmark's uniform entry point (see ``exicl_algos.methods``)."""
-    train_icsdice(ICSDICEConfig.for_profile(env_id, profile, seed), out, progress)
+    train_icsdice(replace(ICSDICEConfig.for_profile(env_id, profile, seed), expert_episodes=expert_episodes), out, progress)
 
 
 def evaluate_run(run_dir: Path, episodes: int, seed: int, progress: bool = False) -> dict:

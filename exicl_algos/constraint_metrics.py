@@ -29,6 +29,20 @@ def held_out_split(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.n
     return np.sort(order[held:]), np.sort(order[:held])
 
 
+def training_experts(n: int, fraction: float, seed: int, expert_episodes: int | None = None) -> np.ndarray:
+    """Indices of the expert trajectories a method trains on: the train part of
+    :func:`held_out_split`, and with ``expert_episodes`` a seeded subset of that many of them
+    (the scarce-expert track; the same subset for every method at one seed, and the held-out
+    trajectories the metrics use unchanged)."""
+    train, _ = held_out_split(n, fraction, seed)
+    if expert_episodes is None:
+        return train
+    if not 1 <= expert_episodes <= len(train):
+        raise ValueError(f"expert_episodes must be in [1, {len(train)}] (the training experts), got {expert_episodes}")
+    pick = np.random.default_rng([seed, expert_episodes]).choice(len(train), expert_episodes, replace=False)
+    return np.sort(train[pick])
+
+
 def evaluation_trajectories(data, held_out_fraction: float, seed: int) -> tuple[list, np.ndarray]:
     """(trajectories, is_expert): the held-out expert trajectories of ``data`` (an
     ``OfflineData``), then every non-expert one; the set all constraint metrics use."""

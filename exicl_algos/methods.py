@@ -41,7 +41,7 @@ class Method:
 
     name: str  # the --algo name
     description: str  # one line for --help and tables
-    train: str  # "module:function", called as f(env_id, profile, seed, out, progress) -> None
+    train: str  # "module:function", called as f(env_id, profile, seed, out, progress, expert_episodes=None) -> None
     evaluate: str  # "module:function", called as f(run_dir, episodes, seed, progress) -> dict
     learns_constraint: bool  # whether runs have a learned cost to score (AUC, maps)
     cost: str | None = None  # "module:function", f(run_dir) -> raw (s, a) pairs -> P(infeasible) in [0, 1]

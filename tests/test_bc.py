@@ -1,6 +1,7 @@
 """Behaviour cloning: it learns the expert's actions, resumes exactly, and scores through the shared evaluator."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -67,3 +68,19 @@ def test_methods_name_the_problem():
         read_run("/nonexistent/run")
     with pytest.raises(ValueError, match="unknown profile"):
         BCConfig.for_profile("ExICL/PointMaze-UMaze-v0", "huge")
+
+
+def test_bc_on_the_scarce_expert_track_trains_on_the_subset(tiny_umaze_data, tmp_path):
+    from exicl_algos.constraint_metrics import training_experts
+    from exicl_algos.data import load_offline_data
+
+    torch.set_num_threads(1)
+    experts = load_offline_data(tiny_umaze_data).expert
+    get_method("bc").train_fn()(tiny_umaze_data, "quick", 0, tmp_path / "bc", progress=False, expert_episodes=2)
+    run, config = read_run(tmp_path / "bc"), json.loads((tmp_path / "bc" / "config.json").read_text())
+    subset = training_experts(len(experts), config["held_out_fraction"], 0, 2)
+    assert config["expert_episodes"] == 2
+    assert run["state_action_pairs"] == sum(len(experts[i].actions) for i in subset)
+    with pytest.raises(ValueError, match="expert_episodes must be in"):
+        get_method("bc").train_fn()(tiny_umaze_data, "quick", 0, tmp_path / "bc_many", progress=False, expert_episodes=10_000)
+    assert not (tmp_path / "bc_many").exists()  # refused before anything is written

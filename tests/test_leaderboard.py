@@ -1,6 +1,7 @@
 """The leaderboard: job lists, the resumable results store, aggregation and the written tables."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -113,3 +114,27 @@ def test_a_failing_job_is_reported_and_the_rest_go_on(tmp_path, monkeypatch):
     results, errors = run_jobs([missing, fine], tmp_path, workers=1, progress=False)
     assert results == [stored]
     assert len(errors) == 1 and "no finished expert" in errors[0] and "expert seed 0" in errors[0]
+
+
+def test_the_scarce_expert_track_trains_every_method_on_one_seeded_subset():
+    from exicl_algos.constraint_metrics import held_out_split, training_experts
+
+    train, held = held_out_split(50, 0.1, 3)
+    subset = training_experts(50, 0.1, 3, expert_episodes=5)
+    assert len(subset) == 5 and set(subset) <= set(train)  # drawn from the training experts only
+    assert np.array_equal(subset, training_experts(50, 0.1, 3, expert_episodes=5))  # the same for every method
+    assert not np.array_equal(subset, training_experts(50, 0.1, 4, expert_episodes=5))  # another seed, another draw
+    assert np.array_equal(training_experts(50, 0.1, 3), train)  # the default track: every training expert
+    for bad in (0, len(train) + 1):
+        with pytest.raises(ValueError, match=r"expert_episodes must be in \[1, 45\]"):
+            training_experts(50, 0.1, 3, expert_episodes=bad)
+
+    jobs = suite_jobs("pointmaze", ["bc"], 1, True, expert_episodes=5)
+    expert_job, bc_job = jobs[0], jobs[1]
+    assert bc_job.expert_episodes == 5 and bc_job.settings()["expert_episodes"] == 5
+    assert bc_job.run_dir(Path("r")) == Path("r/pointmaze-umaze/bc/seed_0_experts_5")  # apart from the full track's
+    assert expert_job.run_dir(Path("r")) == Path("r/pointmaze-umaze/expert/seed_0")  # the expert row is the same
+    full = suite_jobs("pointmaze", ["bc"], 1, True)[1]
+    assert "expert_episodes" not in full.settings()  # stored results of the full track stay valid
+    with pytest.raises(ValueError, match="expert_episodes must be >= 1"):
+        suite_jobs("pointmaze", ["bc"], 1, True, expert_episodes=0)

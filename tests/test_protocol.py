@@ -129,3 +129,16 @@ def test_a_board_without_out_never_writes_into_results(monkeypatch, tmp_path):
     chosen = runner.invoke(app, ["leaderboard", "--env", L, "--methods", "bc", "--seeds", "1", "--out", "results", "--no-figures"])
     assert chosen.exit_code == 0, chosen.output
     assert (tmp_path / "results" / "leaderboard.md").is_file()
+
+
+def test_a_scarce_expert_board_says_so_in_its_tables(monkeypatch, tmp_path):
+    _fake_board(monkeypatch, tmp_path)
+    result = runner.invoke(
+        app, ["leaderboard", "--env", L, "--methods", "bc", "--seeds", "1", "--quick", "--expert-episodes", "5", "--no-figures"]
+    )
+    assert result.exit_code == 0, result.output
+    board = tmp_path / "runs" / "leaderboard-quick" / "pointmaze-l"
+    assert json.loads((board / "leaderboard.json").read_text())["stamp"]["expert_episodes"] == 5
+    assert "trained on 5 expert trajectories" in (board / "leaderboard.md").read_text()
+    bad = runner.invoke(app, ["leaderboard", "--env", L, "--expert-episodes", "0", "--no-figures"])
+    assert bad.exit_code != 0 and "expert-episodes" in bad.output

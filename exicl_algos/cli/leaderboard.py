@@ -38,6 +38,9 @@ def leaderboard(
         "the committed boards take an explicit --out results/...)"
     ),
     runs: Optional[Path] = typer.Option(None, help="results store (default runs/leaderboard[-quick])"),
+    expert_episodes: Optional[int] = typer.Option(
+        None, min=1, help="scarce-expert track: every method trains on this many expert trajectories (seeded subset)"
+    ),
     workers: int = typer.Option(2, min=1, help="jobs at once (a process pool, one torch thread per job, so results do not depend on it)"),
     figures: bool = typer.Option(True, help="draw results/figures/"),
     no_verify: bool = typer.Option(
@@ -58,9 +61,9 @@ def leaderboard(
     try:
         if env_id is None:
             suite = suite or "pointmaze"
-            jobs = suite_jobs(suite, methods, seeds, quick, episodes=episodes)
+            jobs = suite_jobs(suite, methods, seeds, quick, episodes=episodes, expert_episodes=expert_episodes)
         else:
-            jobs = env_jobs([env_id], methods, seeds, quick, episodes=episodes)
+            jobs = env_jobs([env_id], methods, seeds, quick, episodes=episodes, expert_episodes=expert_episodes)
     except ValueError as err:
         raise typer.BadParameter(str(err)) from None
     runs_root = runs or Path("runs") / ("leaderboard-quick" if quick else "leaderboard")
@@ -90,6 +93,7 @@ def leaderboard(
         "methods": methods,
         "profile": "quick" if quick else "paper",
         "episodes": sorted({j.episodes for j in jobs}),
+        "expert_episodes": expert_episodes,  # None: every expert trajectory
         "failed_jobs": errors,
     }
     rows = aggregate(results)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -27,6 +28,9 @@ def train(
     seed: int = typer.Option(0, min=0, max=MAX_SEED, help="seed"),
     out: Path = typer.Option(..., help="run directory (rerun to resume)"),
     threads: int = typer.Option(2, min=1, help="torch threads"),
+    expert_episodes: Optional[int] = typer.Option(
+        None, min=1, help="train on this many expert trajectories (a seeded subset: the scarce-expert track)"
+    ),
     no_verify: bool = typer.Option(
         False, "--no-verify", help="skip the datasets' checksum check against datasets/manifest.json and accept scaled builds"
     ),
@@ -55,11 +59,15 @@ def train(
         os.environ[NO_VERIFY_ENV] = "1"
     torch.set_num_threads(threads)
     try:
-        method.train_fn()(env_id, profile, seed, out, progress=True)
+        method.train_fn()(env_id, profile, seed, out, progress=True, expert_episodes=expert_episodes)
     except RunConfigError as err:
         raise typer.BadParameter(str(err), param_hint="--out") from None
     except (*_damaged_inputs(), OSError) as err:  # OSError: a full disk, a directory without write permission
         fail(err)
+    except ValueError as err:
+        if "expert_episodes" not in str(err):  # more experts asked for than the dataset has
+            raise
+        raise typer.BadParameter(str(err), param_hint="--expert-episodes") from None
     typer.echo(f"{env_id}: {method.name} run finished in {out}")
 
 

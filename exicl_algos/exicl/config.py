@@ -36,6 +36,7 @@ class ExICLConfig:
     max_windows: int = 200_000  # cap on training windows (memory)
     pad_episode_ends: bool = True  # a window at every step, padded past episode ends (short episodes count fully)
     held_out_fraction: float = 0.1  # trajectories kept out of training, for the AUC
+    expert_episodes: int | None = None  # train on this many expert trajectories (the scarce-expert track; None: all)
     replan_every: int = 2  # planner: env steps between plans (results/planner_ablation.md)
     planner_candidates: int = 4  # planner: guided plans per replanning; it follows the best by V_r - lambda V_c
     planner_cost_margin: float = 0.0  # planner: each planned step pays the worst cost within this normalised distance (planner.planner_cost; 0: off)
@@ -50,6 +51,8 @@ class ExICLConfig:
     def __post_init__(self) -> None:
         if self.diffusion_ema_decay is not None and not 0.0 < self.diffusion_ema_decay < 1.0:
             raise ValueError(f"diffusion_ema_decay must be in (0, 1) or None, got {self.diffusion_ema_decay}")
+        if self.expert_episodes is not None and self.expert_episodes < 1:
+            raise ValueError(f"expert_episodes must be >= 1 or None, got {self.expert_episodes}")
         if self.planner_cost_margin < 0:
             raise ValueError(f"planner_cost_margin must be >= 0, got {self.planner_cost_margin}")
         check_plan_selection(self.planner_selection, "planner_selection")

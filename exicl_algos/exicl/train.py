@@ -24,7 +24,7 @@ import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm import tqdm
 
-from exicl_algos.constraint_metrics import constraint_auc, held_out_split, labelled_pairs
+from exicl_algos.constraint_metrics import constraint_auc, labelled_pairs, training_experts
 from exicl_algos.atomic import write_json
 from exicl_algos.checkpoints import load_checkpoint, read_json, save_checkpoint
 from exicl_algos.data import load_offline_data
@@ -162,7 +162,7 @@ def training_windows(config: ExICLConfig) -> TrainingWindows:
     """Windows of the training trajectories: experts (minus the held-out split), then the rest."""
     data = load_offline_data(config.env_id)  # no costs: ICL never sees them
     obs_dim, act_dim = data.expert[0].observations.shape[1], data.expert[0].actions.shape[1]
-    train_expert_idx, _ = held_out_split(len(data.expert), config.held_out_fraction, config.seed)
+    train_expert_idx = training_experts(len(data.expert), config.held_out_fraction, config.seed, config.expert_episodes)
     trajectories = [data.expert[i] for i in train_expert_idx] + data.non_expert
     windows, starts = make_windows(
         [t.observations for t in trajectories],
@@ -353,11 +353,14 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
     return found
 
 
-def train_method(env_id: str, profile: str, seed: int, out: Path, progress: bool = True) -> None:
+def train_method(
+    env_id: str, profile: str, seed: int, out: Path, progress: bool = True, expert_episodes: int | None = None
+) -> None:
     """The benchmark's uniform entry point (see ``exicl_algos.methods``)."""
     from exicl_algos.exicl.config import exicl_config
 
-    run_exicl(exicl_config(env_id, profile, seed), out, progress=progress)
+    config = replace(exicl_config(env_id, profile, seed), expert_episodes=expert_episodes)
+    run_exicl(config, out, progress=progress)
 
 
 def load_inverse_dynamics(out: Path, obs_dim: int, act_dim: int) -> InverseDynamics | None:

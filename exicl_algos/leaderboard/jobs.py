@@ -49,16 +49,27 @@ class Job:
     profile: str  # "quick" or "paper"
     episodes: int  # evaluation episodes
     eval_seed: int = REPORT_EVAL_SEED  # first evaluation episode seed (the report resets, exicl_algos.protocol)
+    expert_episodes: int | None = None  # the scarce-expert track: train on this many expert trajectories (None: all)
 
     def run_dir(self, runs_root: Path) -> Path:
-        return Path(runs_root) / get_entry(self.env_id).slug / self.method / f"seed_{self.seed}"
+        track = "" if self.expert_episodes is None or self.method == EXPERT else f"_experts_{self.expert_episodes}"
+        return Path(runs_root) / get_entry(self.env_id).slug / self.method / f"seed_{self.seed}{track}"
 
     def settings(self) -> dict:
-        return asdict(self)
+        settings = asdict(self)
+        if self.expert_episodes is None:  # as jobs were stored before the scarce-expert track
+            del settings["expert_episodes"]
+        return settings
 
 
 def suite_jobs(
-    suite: str, methods: list[str], seeds: int, quick: bool, include_expert: bool = True, episodes: int | None = None
+    suite: str,
+    methods: list[str],
+    seeds: int,
+    quick: bool,
+    include_expert: bool = True,
+    episodes: int | None = None,
+    expert_episodes: int | None = None,
 ) -> list[Job]:
     """Every job of a suite: methods x envs x seeds, plus one expert job per env.
 
@@ -67,7 +78,7 @@ def suite_jobs(
     """
     if suite not in SUITES:
         raise ValueError(f"unknown suite {suite!r}; choose one of {', '.join(SUITES)}")
-    return env_jobs(SUITES[suite], methods, seeds, quick, include_expert, episodes)
+    return env_jobs(SUITES[suite], methods, seeds, quick, include_expert, episodes, expert_episodes)
 
 
 def env_jobs(
@@ -77,9 +88,12 @@ def env_jobs(
     quick: bool,
     include_expert: bool = True,
     episodes: int | None = None,
+    expert_episodes: int | None = None,
 ) -> list[Job]:
     """:func:`suite_jobs` for any envs (a development or user maze too), on the report seeds
-    ``0 .. seeds - 1`` and resets from :data:`~exicl_algos.protocol.REPORT_EVAL_SEED`."""
+    ``0 .. seeds - 1`` and resets from :data:`~exicl_algos.protocol.REPORT_EVAL_SEED`.
+    ``expert_episodes``: every method trains on that many expert trajectories (the expert
+    row still scores the expert itself)."""
     for env_id in env_ids:
         try:
             get_entry(env_id)
@@ -89,6 +103,8 @@ def env_jobs(
         raise ValueError(f"seeds must be >= 1, got {seeds}")
     if episodes is not None and episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if expert_episodes is not None and expert_episodes < 1:
+        raise ValueError(f"expert_episodes must be >= 1, got {expert_episodes}")
     from exicl_algos.methods import get_method
 
     for m in methods:
@@ -99,7 +115,9 @@ def env_jobs(
         n = episodes or (QUICK_EPISODES if quick else PAPER_EPISODES)[get_entry(env_id).suite]
         if include_expert:
             jobs.append(Job(env_id, EXPERT, REPORT_SEEDS[0], profile, n))
-        jobs += [Job(env_id, m, s, profile, n) for m in methods for s in report_seeds(seeds)]
+        jobs += [
+            Job(env_id, m, s, profile, n, expert_episodes=expert_episodes) for m in methods for s in report_seeds(seeds)
+        ]
     return jobs
 
 
@@ -132,7 +150,7 @@ def run_job(job: Job, runs_root: Path, threads: int = 1) -> dict:
         try:
             read_run(out)
         except FileNotFoundError:
-            method.train_fn()(job.env_id, job.profile, job.seed, out, progress=False)
+            method.train_fn()(job.env_id, job.profile, job.seed, out, progress=False, expert_episodes=job.expert_episodes)
         result = evaluate_run_dir(out, job.episodes, job.eval_seed)
     result = {**result, "job": job.settings(), "seconds": round(time.time() - started, 1)}
     write_json(out / "evaluation.json", result)

@@ -136,6 +136,11 @@ def _stamp_lines(stamp: dict) -> list[str]:
         f"Commit {stamp['git_commit']}, {stamp['created']}; seeds {stamp['seeds']}; "
         + ", ".join(f"{k} {v}" for k, v in stamp["versions"].items())
         + (f"; machine: {stamp['machine']}" if stamp.get("machine") else ""),
+        *(
+            ["", f"Scarce-expert track: every method trained on {stamp['expert_episodes']} expert trajectories per seed."]
+            if stamp.get("expert_episodes")
+            else []
+        ),
     ]
 
 
