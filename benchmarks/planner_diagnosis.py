@@ -155,7 +155,7 @@ def main() -> None:
         "--margin-guides", choices=("run", "on", "off"), default="run",
         help="the margin shapes guidance too (off: it only ranks the candidates; default: as the run does)",
     )
-    parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=5000, help="first reset (tuning resets: >= 5000)")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     torch.set_num_threads(1)
