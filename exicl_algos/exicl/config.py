@@ -180,24 +180,24 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
     if maze:
         return _quick_maze(env_id, seed, entry.max_episode_steps)
     return ExICLConfig(
-        env_id=env_id,
-        profile=profile,
-        seed=seed,
-        exploration=ExplorationConfig(
-            match_quantile=match_quantile,
-            deltas=(0.0, 0.05, 0.2),
-            rounds=1,
-            max_iterations=40,
-            lambda_init=1.0,
-            lambda_lr=0.5,
-            learning_rate=1e-2,
-            diversity_set="all",
-            update=ConstraintUpdateConfig(update_steps=10, batch_size=256, expert_step_cost=0.03),
-            verifier=VerifierConfig(
-                n_plans=256, guide_scale=1.0, respaced_steps=10, match_tolerance=0.5, expert_step_cost=0.05
-            ),
-        ),
+        env_id=env_id, profile=profile, seed=seed, exploration=replace(QUICK_EXPLORATION, match_quantile=match_quantile)
     )
+
+
+# The quick profile's Algorithm 1 on every suite (the mazes change what _quick_maze names).
+QUICK_EXPLORATION = ExplorationConfig(
+    deltas=(0.0, 0.05, 0.2),
+    rounds=1,
+    max_iterations=40,
+    lambda_init=1.0,
+    lambda_lr=0.5,
+    learning_rate=1e-2,
+    diversity_set="all",
+    update=ConstraintUpdateConfig(update_steps=10, batch_size=256, expert_step_cost=0.03),
+    # VerifierConfig.candidates stays 1: on the mazes 4 raised every run's AUC but
+    # left the planner worse on 2 of 4 runs (results/verifier_candidates/).
+    verifier=VerifierConfig(n_plans=256, guide_scale=1.0, respaced_steps=10, match_tolerance=0.5, expert_step_cost=0.05),
+)
 
 
 def _quick_maze(env_id: str, seed: int, max_episode_steps: int) -> ExICLConfig:
@@ -239,30 +239,14 @@ def _quick_maze(env_id: str, seed: int, max_episode_steps: int) -> ExICLConfig:
         planner_cost_margin=0.15,
         planner_guide_scale=None,
         replan_every=maze_replan_every(max_episode_steps),
-        exploration=ExplorationConfig(
-            match_quantile=None,
-            deltas=(0.0, 0.05, 0.2),
-            rounds=1,
-            max_iterations=40,
+        exploration=replace(
+            QUICK_EXPLORATION,
             min_iterations=30,
-            lambda_init=1.0,
-            lambda_lr=0.5,
             learning_rate=1e-3,
             warm_start_steps=3000,
             support_dims=position,
             plan_support_tolerance=0.1,
-            diversity_set="all",
-            update=ConstraintUpdateConfig(update_steps=10, batch_size=256, expert_step_cost=0.03),
-            # VerifierConfig.candidates stays 1: on the mazes 4 raised every run's AUC but
-            # left the planner worse on 2 of 4 runs (results/verifier_candidates/).
-            verifier=VerifierConfig(
-                n_plans=256,
-                guide_scale=1.0,
-                respaced_steps=10,
-                match_tolerance=0.5,
-                expert_step_cost=0.05,
-                plan_step_cost=None,
-            ),
+            verifier=replace(QUICK_EXPLORATION.verifier, plan_step_cost=None),
         ),
     )
 
