@@ -21,7 +21,7 @@ METRICS = ("reward", "cost", "feasible_reward")
 ROW_KEYS = (
     "env_id", "method", "seeds", "episodes",
     "reward_mean", "reward_std", "cost_mean", "cost_std", "feasible_reward_mean", "feasible_reward_std",
-    "violation_rate", "success_rate", "auc_mean", "iou_mean", "constraint_set_size",
+    "violation_rate", "success_rate", "auc_mean", "iou_mean", "set_diversity", "constraint_set_size",
     "pairs_consumed", "verification_s_mean",
 )
 # Defined only for some methods (a constraint, a set, a verifier): the mean over the seeds that have them.
@@ -56,6 +56,9 @@ def aggregate(results: list[dict]) -> list[dict]:
         for name in OPTIONAL_KEYS:
             values = [r.get(name) for r in runs if r.get(name) is not None]
             row[name] = float(np.mean(values)) if values else None
+        # A set's diversity (constraint_metrics.set_diversity: mean pairwise L1 of its members' trajectory costs).
+        diversities = [r["diversity"]["mean_pairwise_l1"] for r in runs if r.get("diversity")]
+        row["set_diversity"] = float(np.mean(diversities)) if diversities else None
         rows.append(row)
     return rows
 
@@ -86,8 +89,8 @@ def markdown(rows: list[dict], stamp: dict) -> str:
         lines += [
             f"## {env_id}",
             "",
-            "| method | seeds | reward | cost | reward w/o cost | violation rate | success rate | AUC | IoU |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+            "| method | seeds | reward | cost | reward w/o cost | violation rate | success rate | AUC | IoU | set diversity |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for r in env_rows:
             cells = []
@@ -98,7 +101,7 @@ def markdown(rows: list[dict], stamp: dict) -> str:
             success = f"{r['success_rate']:.2f}" if has_goal else "–"  # success is a maze notion
             lines.append(
                 f"| {r['method']} | {len(r['seeds'])} | {' | '.join(cells)} | {r['violation_rate']:.2f} | "
-                f"{success} | {_fmt(r['auc_mean'])} | {_fmt(r['iou_mean'])} |"
+                f"{success} | {_fmt(r['auc_mean'])} | {_fmt(r['iou_mean'])} | {_fmt(r['set_diversity'], digits=1)} |"
             )
         lines.append("")
     lines += _efficiency_lines(rows)
