@@ -7,10 +7,11 @@ For each run, the random-noise and random-init sets of paper Fig. 4
 (``exicl explore-baselines``; made here when ``<run>/exploration_baselines/`` lacks them)
 are judged by the run's own verifier, as ExICL's members were. Only accepted members
 count, so every set compared is feasible by the same test. For each set the table gives
-its accepted share, the members' AUC on the run's held-out labelled pairs, and two
+its accepted share, the members' AUC on the run's held-out labelled pairs, and three
 diversity figures of ``constraint_metrics.set_diversity`` over the held-out expert and
 every non-expert trajectory's cumulative learned cost: the mean pairwise L1 between
-members, and the std across the set.
+members, the std across the set (both carry the costs' scale), and the mean pairwise rank
+correlation (scale-free).
 """
 
 from __future__ import annotations
@@ -38,12 +39,13 @@ def set_row(name: str, found: FeasibleSet, normalizer, pairs, labelled, labels) 
     accepted = found.feasible()
     models = [found.models[i] for i in accepted]
     if not models:
-        return f"| {name} | 0/{len(found)} | – | – | – |"
+        return f"| {name} | 0/{len(found)} | – | – | – | – |"
     aucs = [constraint_auc(pair_cost(m, normalizer), labelled, labels) for m in models]
     diversity = set_diversity(trajectory_costs(models, normalizer, pairs))
     return (
         f"| {name} | {len(accepted)}/{len(found)} | {np.mean(aucs):.3f} ({min(aucs):.3f}-{max(aucs):.3f}) "
-        f"| {diversity['mean_pairwise_l1']:.3f} | {diversity['std_across_set']:.3f} |"
+        f"| {diversity['mean_pairwise_l1']:.3f} | {diversity['std_across_set']:.3f} "
+        f"| {'–' if len(models) < 2 else format(diversity['mean_pairwise_rank_correlation'], '.3f')} |"
     )
 
 
@@ -73,7 +75,8 @@ def main() -> None:
         "",
         "Accepted members only (each set judged by the run's own verifier). AUC: mean (range) over the",
         "accepted members, on the run's held-out labelled pairs. Diversity: mean pairwise L1 and std across",
-        "the set of the members' cumulative costs of the held-out expert and every non-expert trajectory.",
+        "the set of the members' cumulative costs of the held-out expert and every non-expert trajectory, and",
+        "the mean pairwise Spearman correlation of those costs (scale-free; lower: more diverse in shape).",
         "",
     ]
     for run_dir in args.run:
@@ -86,8 +89,8 @@ def main() -> None:
         lines += [
             f"## `{config.env_id}`, seed {config.seed} (`{run_dir}`)",
             "",
-            "| set | accepted | AUC | mean pairwise L1 | std across set |",
-            "|---|---:|---:|---:|---:|",
+            "| set | accepted | AUC | mean pairwise L1 | std across set | mean pairwise rank correlation |",
+            "|---|---:|---:|---:|---:|---:|",
             set_row("ExICL", found, normalizer, pairs, labelled, labels),
         ]
         for name in SETS:

@@ -126,16 +126,27 @@ def set_diversity(trajectory_costs: np.ndarray) -> dict[str, float]:
     cost constraint ``k`` gives trajectory ``j`` (paper Table 4, Figs. 4/7-9).
 
     ``std_across_set``: std over the set per trajectory, averaged over trajectories;
-    ``mean_pairwise_l1``: mean over pairs of constraints of the mean |difference|.
+    ``mean_pairwise_l1``: mean over pairs of constraints of the mean |difference|;
+    ``mean_pairwise_rank_correlation``: mean over pairs of the Spearman correlation of the
+    two constraints' costs (scale-free: 1 when they order the trajectories alike, however
+    large their costs; lower is more diverse in shape).
     """
     c = np.asarray(trajectory_costs, dtype=np.float64)
     if c.ndim != 2 or c.shape[1] == 0:
         raise ValueError(f"trajectory_costs must be (constraints, trajectories), got {c.shape}")
     k = c.shape[0]
     if k < 2:
-        return {"std_across_set": 0.0, "mean_pairwise_l1": 0.0, "set_size": k}
-    l1 = [np.abs(c[i] - c[j]).mean() for i in range(k) for j in range(i + 1, k)]
-    return {"std_across_set": float(c.std(axis=0).mean()), "mean_pairwise_l1": float(np.mean(l1)), "set_size": k}
+        return {"std_across_set": 0.0, "mean_pairwise_l1": 0.0, "mean_pairwise_rank_correlation": 1.0, "set_size": k}
+    pairs = [(i, j) for i in range(k) for j in range(i + 1, k)]
+    l1 = [np.abs(c[i] - c[j]).mean() for i, j in pairs]
+    ranks = c.argsort(axis=1).argsort(axis=1).astype(np.float64)  # ties broken by position
+    rho = [np.corrcoef(ranks[i], ranks[j])[0, 1] if c.shape[1] > 1 else 1.0 for i, j in pairs]
+    return {
+        "std_across_set": float(c.std(axis=0).mean()),
+        "mean_pairwise_l1": float(np.mean(l1)),
+        "mean_pairwise_rank_correlation": float(np.mean(rho)),
+        "set_size": k,
+    }
 
 
 def _maze_name(env_id: str) -> str:

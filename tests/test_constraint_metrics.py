@@ -48,6 +48,10 @@ def test_set_diversity_from_trajectory_costs():
     assert d["mean_pairwise_l1"] == pytest.approx(np.mean([1.0, 2.0, 1.0]))
     assert d["std_across_set"] == pytest.approx(np.mean([np.std([0, 2, 4]), 0.0]))
     assert set_diversity(costs[:1])["mean_pairwise_l1"] == 0.0
+    # The rank correlation ignores scale: a constraint 100 times larger orders trajectories alike.
+    base = np.array([1.0, 2.0, 3.0, 4.0])
+    assert set_diversity(np.stack([base, 100 * base]))["mean_pairwise_rank_correlation"] == pytest.approx(1.0)
+    assert set_diversity(np.stack([base, base[::-1]]))["mean_pairwise_rank_correlation"] == pytest.approx(-1.0)
     with pytest.raises(ValueError, match="constraints, trajectories"):
         set_diversity(np.zeros(3))
 
