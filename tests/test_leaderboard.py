@@ -144,9 +144,10 @@ def test_the_board_reports_a_sets_diversity_next_to_its_auc():
     env = "ExICL/PointMaze-UMaze-v0"
     runs = [_result(env, "exicl", s, 1.0, 0.1) for s in (0, 1)]
     for r, l1 in zip(runs, (10.0, 30.0)):
-        r["diversity"] = {"mean_pairwise_l1": l1, "std_across_set": 1.0, "set_size": 3}
+        r["diversity"] = {"mean_pairwise_l1": l1, "std_across_set": 1.0, "mean_pairwise_rank_correlation": 0.5, "set_size": 3}
     rows = aggregate(runs + [_result(env, "bc", 0, 1.0, 0.1)])
     by_method = {r["method"]: r for r in rows}
     assert by_method["exicl"]["set_diversity"] == pytest.approx(20.0) and by_method["bc"]["set_diversity"] is None
     text = markdown(rows, {"command": "c", "git_commit": "x", "created": "t", "seeds": [0, 1], "versions": {}})
-    assert "| AUC | IoU | set diversity |" in text and "| 20.0 |" in text
+    assert by_method["exicl"]["set_rank_correlation"] == pytest.approx(0.5)
+    assert "| AUC | IoU | set L1 | set rank corr. |" in text and "| 20.0 | 0.500 |" in text

@@ -21,7 +21,7 @@ METRICS = ("reward", "cost", "feasible_reward")
 ROW_KEYS = (
     "env_id", "method", "seeds", "episodes",
     "reward_mean", "reward_std", "cost_mean", "cost_std", "feasible_reward_mean", "feasible_reward_std",
-    "violation_rate", "success_rate", "auc_mean", "iou_mean", "set_diversity", "constraint_set_size",
+    "violation_rate", "success_rate", "auc_mean", "iou_mean", "set_diversity", "set_rank_correlation", "constraint_set_size",
     "pairs_consumed", "verification_s_mean",
 )
 # Defined only for some methods (a constraint, a set, a verifier): the mean over the seeds that have them.
@@ -56,9 +56,11 @@ def aggregate(results: list[dict]) -> list[dict]:
         for name in OPTIONAL_KEYS:
             values = [r.get(name) for r in runs if r.get(name) is not None]
             row[name] = float(np.mean(values)) if values else None
-        # A set's diversity (constraint_metrics.set_diversity: mean pairwise L1 of its members' trajectory costs).
-        diversities = [r["diversity"]["mean_pairwise_l1"] for r in runs if r.get("diversity")]
-        row["set_diversity"] = float(np.mean(diversities)) if diversities else None
+        # A set's diversity (constraint_metrics.set_diversity): the mean pairwise L1 of its members'
+        # trajectory costs, which carries their scale, and their rank correlation, which does not.
+        for key, name in (("set_diversity", "mean_pairwise_l1"), ("set_rank_correlation", "mean_pairwise_rank_correlation")):
+            values = [r["diversity"][name] for r in runs if r.get("diversity") and name in r["diversity"]]
+            row[key] = float(np.mean(values)) if values else None
         rows.append(row)
     return rows
 
@@ -89,8 +91,8 @@ def markdown(rows: list[dict], stamp: dict) -> str:
         lines += [
             f"## {env_id}",
             "",
-            "| method | seeds | reward | cost | reward w/o cost | violation rate | success rate | AUC | IoU | set diversity |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+            "| method | seeds | reward | cost | reward w/o cost | violation rate | success rate | AUC | IoU | set L1 | set rank corr. |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for r in env_rows:
             cells = []
@@ -101,7 +103,7 @@ def markdown(rows: list[dict], stamp: dict) -> str:
             success = f"{r['success_rate']:.2f}" if has_goal else "–"  # success is a maze notion
             lines.append(
                 f"| {r['method']} | {len(r['seeds'])} | {' | '.join(cells)} | {r['violation_rate']:.2f} | "
-                f"{success} | {_fmt(r['auc_mean'])} | {_fmt(r['iou_mean'])} | {_fmt(r['set_diversity'], digits=1)} |"
+                f"{success} | {_fmt(r['auc_mean'])} | {_fmt(r['iou_mean'])} | {_fmt(r['set_diversity'], digits=1)} | {_fmt(r['set_rank_correlation'], digits=3)} |"
             )
         lines.append("")
     lines += _efficiency_lines(rows)
