@@ -62,23 +62,16 @@ class Job:
         return settings
 
 
-def suite_jobs(
-    suite: str,
-    methods: list[str],
-    seeds: int,
-    quick: bool,
-    include_expert: bool = True,
-    episodes: int | None = None,
-    expert_episodes: int | None = None,
-) -> list[Job]:
+def suite_jobs(suite: str, methods: list[str], seeds: int, quick: bool, **options) -> list[Job]:
     """Every job of a suite: methods x envs x seeds, plus one expert job per env.
 
-    ``episodes`` overrides the evaluation episodes of every job (default: the
-    suite's paper or quick count, :data:`PAPER_EPISODES` / :data:`QUICK_EPISODES`).
+    ``options`` as :func:`env_jobs`: ``include_expert``, ``episodes`` (default: the suite's
+    paper or quick count, :data:`PAPER_EPISODES` / :data:`QUICK_EPISODES`) and
+    ``expert_episodes``.
     """
     if suite not in SUITES:
         raise ValueError(f"unknown suite {suite!r}; choose one of {', '.join(SUITES)}")
-    return env_jobs(SUITES[suite], methods, seeds, quick, include_expert, episodes, expert_episodes)
+    return env_jobs(SUITES[suite], methods, seeds, quick, **options)
 
 
 def env_jobs(
