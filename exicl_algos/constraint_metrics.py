@@ -29,6 +29,10 @@ def held_out_split(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.n
     return np.sort(order[held:]), np.sort(order[:held])
 
 
+class ExpertEpisodesError(ValueError):
+    """More (or fewer than one) expert trajectories asked for than the training split holds."""
+
+
 def training_experts(n: int, fraction: float, seed: int, expert_episodes: int | None = None) -> np.ndarray:
     """Indices of the expert trajectories a method trains on: the train part of
     :func:`held_out_split`, and with ``expert_episodes`` a seeded subset of that many of them
@@ -38,7 +42,9 @@ def training_experts(n: int, fraction: float, seed: int, expert_episodes: int | 
     if expert_episodes is None:
         return train
     if not 1 <= expert_episodes <= len(train):
-        raise ValueError(f"expert_episodes must be in [1, {len(train)}] (the training experts), got {expert_episodes}")
+        raise ExpertEpisodesError(
+            f"expert_episodes must be in [1, {len(train)}] (the training experts), got {expert_episodes}"
+        )
     pick = np.random.default_rng([seed, expert_episodes]).choice(len(train), expert_episodes, replace=False)
     return np.sort(train[pick])
 

@@ -39,6 +39,7 @@ def train(
     import torch
 
     import exicl_envs
+    from exicl_algos.constraint_metrics import ExpertEpisodesError
     from exicl_algos.methods import RunConfigError, get_method
 
     # Everything is checked before the method writes its first file.
@@ -64,9 +65,7 @@ def train(
         raise typer.BadParameter(str(err), param_hint="--out") from None
     except (*_damaged_inputs(), OSError) as err:  # OSError: a full disk, a directory without write permission
         fail(err)
-    except ValueError as err:
-        if "expert_episodes" not in str(err):  # more experts asked for than the dataset has
-            raise
+    except ExpertEpisodesError as err:  # more experts asked for than the dataset has
         raise typer.BadParameter(str(err), param_hint="--expert-episodes") from None
     typer.echo(f"{env_id}: {method.name} run finished in {out}")
 

@@ -147,8 +147,9 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
     maze it is, only on what is measured from it (its episode length). Because V_r and
     V_c are normalised in our guide and phi is learned with a larger step (docs/exicl.md:
     the paper's absolute guide scales and multipliers do not transfer), quick
-    uses its own values. Its maze settings were chosen on the development mazes with
-    tuning seeds (``exicl_algos.protocol``; results/one_config/README.md).
+    uses its own values. Its maze settings were assembled from studies on single benchmark
+    mazes and then run unchanged on the development mazes with tuning seeds
+    (``exicl_algos.protocol``; results/one_config/README.md).
     """
     entry = get_entry(env_id)
     if profile not in ("quick", "paper"):
@@ -203,7 +204,7 @@ QUICK_EXPLORATION = ExplorationConfig(
 def _quick_maze(env_id: str, seed: int, max_episode_steps: int) -> ExICLConfig:
     """The quick profile of every PointMaze, the benchmark's, the development ones and a user's.
 
-    Why each setting (measured on the benchmark mazes first, then re-chosen on the
+    Why each setting (measured on single benchmark mazes, then checked unchanged on the
     development mazes with tuning seeds: results/one_config/README.md):
 
     * phi reads the ball's position (x, y) through 2 octaves of Fourier features: a plain
