@@ -88,6 +88,17 @@ def test_support_weights_on_chosen_dims_ignore_the_others():
     assert state_only.tolist() == [0.0, 1.0]  # only the step away from every expert *state* counts
 
 
+def test_support_weights_match_every_pairwise_distance():
+    # The KD-tree, searched up to twice the tolerance, against the nearest of all distances in float64.
+    g = torch.Generator().manual_seed(3)
+    experts, plans, tolerance = torch.randn(500, 3, generator=g), 1.5 * torch.randn(400, 3, generator=g), 0.2
+    nearest = torch.cdist(plans.double(), experts.double()).min(dim=1).values
+    expected = ((nearest - tolerance) / tolerance).clamp(0.0, 1.0).float()
+    weights = support_weights(plans, experts, tolerance)
+    assert 0.0 < float((weights == 1.0).float().mean()) < 1.0 and bool(((weights > 0) & (weights < 1)).any())
+    torch.testing.assert_close(weights, expected, rtol=0.0, atol=1e-6)
+
+
 def test_update_ranks_forbidden_states_above_allowed_ones():
     model, experts, plans, stats = trained_model()
     points = torch.cat([experts, plans]).reshape(-1, 4).numpy()

@@ -236,6 +236,7 @@ def test_expert_cost_from_distinct_steps_equals_the_per_window_cost(toy):
     clean = torch.zeros(len(windows), dtype=torch.long)
     with torch.no_grad():
         assert torch.allclose(distinct.cost_value(model, 0.9), model.cost_value(windows, clean, 0.9), atol=1e-6)
+        assert torch.allclose(distinct.feasibility(model), model.feasibility(windows, clean), atol=1e-6)
     plain, _ = verify(diffusion, experts, model, 1.0, CONFIG, generator=torch.Generator().manual_seed(6), gamma=GAMMA)
     fast, _ = verify(diffusion, experts, model, 1.0, CONFIG, generator=torch.Generator().manual_seed(6),
                      expert_steps=DistinctSteps.of(experts), gamma=GAMMA)

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from scipy.spatial import cKDTree
 from torch import nn
 
 from exicl_algos.exicl.cost_model import CostModel
@@ -56,17 +57,23 @@ def support_weights(
     plan_steps: torch.Tensor,
     expert_steps: torch.Tensor,
     tolerance: float,
-    chunk: int = 4096,
     dims: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Weight in [0, 1] per plan step: 0 within ``tolerance`` of an expert transition,
     rising linearly to 1 at twice that distance (normalised units). ``dims``: measure
-    the distance on these columns only (default: all)."""
+    the distance on these columns only (default: all).
+
+    The nearest expert is found with a KD-tree searched only up to twice the tolerance
+    (beyond it the weight is 1 whatever the distance): tens of times faster than all
+    pairwise distances on the warm start's million steps (docs/exicl.md, "Speed").
+    """
     if plan_steps.numel() == 0:
         return plan_steps.new_zeros(0)
     if dims is not None:
         plan_steps, expert_steps = plan_steps[:, dims], expert_steps[:, dims]
-    nearest = torch.cat([torch.cdist(part, expert_steps).min(dim=1).values for part in plan_steps.split(chunk)])
+    tree = cKDTree(expert_steps.detach().double().numpy())
+    nearest, _ = tree.query(plan_steps.detach().double().numpy(), k=1, distance_upper_bound=2.0 * tolerance)
+    nearest = torch.as_tensor(nearest, dtype=plan_steps.dtype)  # inf past the bound: weight 1
     return ((nearest - tolerance) / tolerance).clamp(0.0, 1.0)
 
 

@@ -220,8 +220,11 @@ def explore(
                 )
             accepted = passes >= config.consecutive_passes
             with torch.no_grad():
-                steps = torch.zeros(probe.shape[0], dtype=torch.long)
-                sparsity = float((1.0 - phi.feasibility(probe, steps)).mean())
+                if probe_windows is None:  # the experts: phi once per distinct transition
+                    probe_phi = distinct_expert_steps.feasibility(phi)
+                else:
+                    probe_phi = phi.feasibility(probe, torch.zeros(probe.shape[0], dtype=torch.long))
+                sparsity = float((1.0 - probe_phi).mean())
             member = Member(
                 index=len(found),
                 delta=float(delta),

@@ -53,6 +53,11 @@ class DistinctSteps:
         discounts = gamma ** torch.arange(horizon, device=self.transitions.device, dtype=self.transitions.dtype)
         return (per_transition[self.index] * discounts).sum(dim=-1)
 
+    def feasibility(self, model: CostModel) -> torch.Tensor:
+        """``model.feasibility(windows, step 0)`` per window step (N, H), from one pass over the transitions."""
+        clean = torch.zeros(self.transitions.shape[0], dtype=torch.long, device=self.transitions.device)
+        return model.feasibility(self.transitions[:, None, :], clean)[:, 0][self.index]
+
 
 @dataclass(frozen=True)
 class VerifierConfig:
