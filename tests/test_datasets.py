@@ -3,6 +3,7 @@
 import functools
 import http.server
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -15,7 +16,7 @@ import exicl_algos.datasets  # noqa: F401  (registers the remotes)
 import exicl_envs
 from exicl_algos.data import DatasetNotFoundError, load_offline_data, load_trajectories
 from exicl_algos.atomic import write_json
-from exicl_algos.datasets.build import build_env_datasets, episode_counts
+from exicl_algos.datasets.build import EPISODES_PER_TASK, build_env_datasets, episode_counts
 from exicl_algos.datasets.local import BUILD_RECORD, make_record
 from exicl_algos.datasets.manifest import Manifest
 from exicl_algos.datasets.publish import publish_datasets
@@ -196,6 +197,14 @@ def test_loader_errors_name_the_id_and_the_fix(minari_root):
         load_offline_data("ExICL/Nope-v0")
 
 
+def test_build_workers_default_to_the_usable_cores_and_refuse_zero():
+    from exicl_algos.datasets.build import build_workers
+
+    assert build_workers() == len(os.sched_getaffinity(0)) and build_workers(3) == 3
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        build_workers(0)
+
+
 def test_the_portable_build_child_uses_no_avx512_numpy_loops():
     from exicl_algos.datasets.build import portable_environment
 
@@ -207,10 +216,13 @@ def test_the_portable_build_child_uses_no_avx512_numpy_loops():
 def test_the_portable_build_gives_the_in_process_bytes_and_one_line_errors(minari_root, tmp_path, monkeypatch):
     from exicl_algos.datasets.build import BuildError, build_env_datasets_portable
 
-    portable = build_env_datasets_portable(ENV_ID, None, scale=SCALE, progress=False)  # the committed expert
+    scale = 0.04  # enough expert episodes for several tasks of the worker pool
+    portable = build_env_datasets_portable(ENV_ID, None, scale=scale, progress=False, workers=2)  # the committed expert
     assert all((minari_root / e.id / "data" / "main_data.hdf5").is_file() for e in portable)
+    assert max(e.episodes for e in portable) > 2 * EPISODES_PER_TASK  # the expert source: three tasks or more
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "in_process"))
-    in_process = build_env_datasets(ENV_ID, None, scale=SCALE, progress=False)
-    assert [e.sha256 for e in portable] == [e.sha256 for e in in_process]  # UMaze's data does not use AVX-512 loops
+    in_process = build_env_datasets(ENV_ID, None, scale=scale, progress=False)
+    # UMaze's data does not use AVX-512 loops, and two collecting workers give the serial loop's episodes.
+    assert [e.sha256 for e in portable] == [e.sha256 for e in in_process]
     with pytest.raises(BuildError, match=r"^KeyError: .*unknown ExICL env id 'ExICL/PointMaze-Nope-v0'"):
         build_env_datasets_portable("ExICL/PointMaze-Nope-v0", None, scale=SCALE, progress=False)

@@ -57,6 +57,7 @@ def build(
     scale: float = typer.Option(1.0, min=1e-6, help="multiply episode counts (< 1: a quick build, marked as scaled)"),
     update_manifest: bool = typer.Option(False, help="accept checksums that differ from the manifest"),
     rebuild: bool = typer.Option(False, help="rebuild datasets whose local copies already match the manifest"),
+    workers: Optional[int] = typer.Option(None, min=1, help="processes collecting episodes (default: the cores this process may use; the bytes do not depend on it)"),
 ) -> None:
     """Build the datasets into MINARI_DATASETS_PATH and check them against exicl_algos/assets/manifest.json.
 
@@ -64,7 +65,7 @@ def build(
     """
     import exicl_algos.datasets  # noqa: F401
     import exicl_envs
-    from exicl_algos.datasets.build import build_env_datasets_portable
+    from exicl_algos.datasets.build import build_env_datasets_portable, build_workers
     from exicl_algos.datasets.cards import write_env_card
     from exicl_algos.datasets.local import local_status
     from exicl_algos.datasets.manifest import Manifest
@@ -83,7 +84,8 @@ def build(
         shipped = i in exicl_envs.ENV_IDS or i in exicl_envs.DEV_ENV_IDS  # a user maze: checked by its build record
         try:
             entries = build_env_datasets_portable(
-                i, manifest.path if shipped else None, seed=seed, scale=scale, update_manifest=update_manifest
+                i, manifest.path if shipped else None, seed=seed, scale=scale, update_manifest=update_manifest,
+                workers=build_workers(workers),
             )
             manifest = Manifest(manifest.path)  # the build process recorded into the file
         except Exception as err:  # noqa: BLE001  (report every env's failure at the end)

@@ -22,8 +22,10 @@ import sys
 import tempfile
 import warnings
 import zlib
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
+from multiprocessing import get_context
 from pathlib import Path
 
 import gymnasium
@@ -35,6 +37,7 @@ from minari.storage import get_dataset_path
 from tqdm import tqdm
 
 import exicl_algos
+from exicl_algos.cores import usable_cores
 import exicl_envs  # noqa: F401  (registers the ids)
 from exicl_algos.atomic import write_bytes
 from exicl_algos.datasets import local
@@ -157,6 +160,38 @@ def _install(staging_root: Path, ds_id: str, record: dict) -> Path:
         return local.install(staging_root / ds_id, ds_id, record)
 
 
+# Episodes per task handed to a build worker: large enough that loading the policies in
+# a worker is paid rarely, small enough that the progress bar moves.
+EPISODES_PER_TASK = 10
+
+
+def _collect_source_episodes(env_id: str, source_name: str, seed: int, indices: list[int]) -> list[Episode]:
+    """Episodes ``indices`` of one source, in a build worker with its own env and policies.
+
+    Each episode is seeded on its own and its policy reset, so a worker gives the bytes
+    the serial loop gives."""
+    torch.set_num_threads(1)
+    source = next(s for s in dataset_plan(env_id).sources if s.name == source_name)
+    env = gymnasium.make(env_id)
+    policies = source_policies(env_id, source, env.action_space.low, env.action_space.high)
+    try:
+        return [
+            collect_episode(env, policies[k % len(policies)], _episode_seed(seed, source.name, k), source.action_noise)
+            for k in indices
+        ]
+    finally:
+        env.close()
+
+
+def build_workers(requested: int | None = None) -> int:
+    """Processes that collect a build's episodes: ``requested``, else the cores this process may use."""
+    if requested is not None:
+        if requested < 1:
+            raise ValueError(f"workers must be >= 1, got {requested}")
+        return requested
+    return usable_cores()
+
+
 def build_env_datasets(
     env_id: str,
     manifest: Manifest | None,
@@ -165,13 +200,16 @@ def build_env_datasets(
     policy_overrides: dict[str, list[Policy]] | None = None,
     update_manifest: bool = False,
     progress: bool = True,
+    workers: int = 1,
 ) -> list[ManifestEntry]:
     """Build every dataset of ``env_id`` into ``MINARI_DATASETS_PATH``.
 
     ``scale`` multiplies the episode counts (small builds for tests and quick
     looks). ``manifest``: recorded checksums to verify against (and to add new
     entries to); pass None to skip. ``policy_overrides`` replaces a source's
-    policies (tests use a scripted expert instead of a checkpoint).
+    policies (tests use a scripted expert instead of a checkpoint). ``workers``:
+    processes collecting the episodes (the bytes do not depend on it; overridden
+    policies are collected in this process).
     """
     torch.set_num_threads(1)  # thread count changes float reduction order, hence the data
     local.sweep_stale_staging(get_dataset_path())
@@ -197,13 +235,30 @@ def build_env_datasets(
     ]))
 
     built: dict[str, list[Episode]] = {}
-    for source in plan.sources:
-        episodes = []
-        bar = tqdm(range(counts[source.name]), desc=f"{dataset_id(env_id, source.name)}", disable=not progress, unit="ep")
-        for k in bar:
-            policy = policies[source.name][k % len(policies[source.name])]
-            episodes.append(collect_episode(env, policy, _episode_seed(seed, source.name, k), source.action_noise))
-        built[source.name] = episodes
+    pool = None
+    if workers > 1:  # spawn: torch and MuJoCo do not survive fork with threads started
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                                   initializer=_die_with_parent if sys.platform.startswith("linux") else None)
+    try:
+        for source in plan.sources:
+            bar = tqdm(total=counts[source.name], desc=f"{dataset_id(env_id, source.name)}", disable=not progress, unit="ep")
+            episodes: list[Episode] = []
+            if pool is None or source.name in (policy_overrides or {}):
+                for k in range(counts[source.name]):
+                    policy = policies[source.name][k % len(policies[source.name])]
+                    episodes.append(collect_episode(env, policy, _episode_seed(seed, source.name, k), source.action_noise))
+                    bar.update(1)
+            else:
+                tasks = [list(range(k, min(k + EPISODES_PER_TASK, counts[source.name])))
+                         for k in range(0, counts[source.name], EPISODES_PER_TASK)]
+                for chunk in pool.map(_collect_source_episodes, *zip(*[(env_id, source.name, seed, t) for t in tasks])):
+                    episodes.extend(chunk)  # map keeps the tasks' order: episode k stays k
+                    bar.update(len(chunk))
+            bar.close()
+            built[source.name] = episodes
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     env.close()
     ref_max = float(np.mean([sum(e.rewards) for e in built["expert"]]))
 
@@ -293,16 +348,18 @@ def build_env_datasets_portable(
     scale: float = 1.0,
     update_manifest: bool = False,
     progress: bool = True,
+    workers: int = 1,
 ) -> list[ManifestEntry]:
     """:func:`build_env_datasets` in a fresh process whose numpy uses at most its AVX2 loops.
 
     ``manifest_path``: the manifest to check against and record into (None: no check).
+    ``workers``: processes collecting the episodes (their numpy is the child's, AVX-512 off).
     The same bytes come out on every x86-64 machine with AVX2 or AVX-512. Raises
     :class:`BuildError` with the child's one-line error if the build fails.
     """
     env = portable_environment()
     args = {"env_id": env_id, "manifest_path": None if manifest_path is None else str(manifest_path), "seed": seed,
-            "scale": scale, "update_manifest": update_manifest, "progress": progress}
+            "scale": scale, "update_manifest": update_manifest, "progress": progress, "workers": workers}
     with tempfile.TemporaryDirectory(prefix="exicl-build-") as tmp:
         answer = Path(tmp) / "entries.json"
         done = subprocess.run(  # progress bars pass through; the result or the error comes back in `answer`
