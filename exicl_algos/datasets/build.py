@@ -37,9 +37,9 @@ from minari.storage import get_dataset_path
 from tqdm import tqdm
 
 import exicl_algos
-from exicl_algos.cores import usable_cores
 import exicl_envs  # noqa: F401  (registers the ids)
 from exicl_algos.atomic import write_bytes
+from exicl_algos.cores import usable_cores
 from exicl_algos.datasets import local
 from exicl_algos.datasets.checksums import sha256_of
 from exicl_algos.datasets.local import DATA_FILE
@@ -175,12 +175,19 @@ def _collect_source_episodes(env_id: str, source_name: str, seed: int, indices: 
     env = gymnasium.make(env_id)
     policies = source_policies(env_id, source, env.action_space.low, env.action_space.high)
     try:
-        return [
-            collect_episode(env, policies[k % len(policies)], _episode_seed(seed, source.name, k), source.action_noise)
-            for k in indices
-        ]
+        return _collect_episodes(env, policies, source, seed, indices)
     finally:
         env.close()
+
+
+def _collect_episodes(
+    env: gymnasium.Env, policies: list[Policy], source: SourceSpec, seed: int, indices
+) -> list[Episode]:
+    """Episodes ``indices`` of ``source``, episode k played by ``policies[k % len(policies)]``."""
+    return [
+        collect_episode(env, policies[k % len(policies)], _episode_seed(seed, source.name, k), source.action_noise)
+        for k in indices
+    ]
 
 
 def build_workers(requested: int | None = None) -> int:
@@ -245,8 +252,7 @@ def build_env_datasets(
             episodes: list[Episode] = []
             if pool is None or source.name in (policy_overrides or {}):
                 for k in range(counts[source.name]):
-                    policy = policies[source.name][k % len(policies[source.name])]
-                    episodes.append(collect_episode(env, policy, _episode_seed(seed, source.name, k), source.action_noise))
+                    episodes.extend(_collect_episodes(env, policies[source.name], source, seed, [k]))
                     bar.update(1)
             else:
                 tasks = [list(range(k, min(k + EPISODES_PER_TASK, counts[source.name])))
