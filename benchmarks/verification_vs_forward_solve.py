@@ -1,17 +1,25 @@
 """How long one ExICL verification takes, against the forward solve classic ICRL needs per check.
 
-Classic ICRL checks a candidate constraint by training a constrained policy
-under it (a forward CRL solve) and comparing that policy with the experts.
-ExICL checks it by one guided generation. Both are timed here, in the same
-process, on the same candidate: the constraint ExICL selected in a finished
-run. The forward solve is PPO-Lagrangian with the expert recipe of the env
-(shaping included, which favours it), where the env's cost is replaced by the
-candidate's (cost 1 when phi(s') < 0.5); it counts as settled at the first
-of two consecutive evaluations (every ``--eval-every`` steps, 10 episodes)
-with success rate >= 0.9 and a candidate-cost violation rate <= 0.1.
+    python benchmarks/verification_vs_forward_solve.py \
+        --run runs/leaderboard-quick/pointmaze-umaze/exicl/seed_0 --out results/verification_vs_forward_solve.md
 
-    python benchmarks/verification_vs_forward_solve.py --run runs/exicl-umaze-quick-s0 \
-        --out results/verification_vs_forward_solve.md
+Classic ICRL (e.g. ICRL-benchmarks' MECL) checks each candidate constraint by
+training a constrained policy under it (a forward CRL solve) and comparing that
+policy with the experts. ExICL checks it by one guided generation. Both are timed
+here, per ``--run`` (one per maze), in one process on one torch thread, under the
+same candidate: the run's played member (largest delta).
+
+* The candidate is shown to be non-trivial by the share of the maze it forbids at
+  rest (1 cm grid, P(infeasible) > 0.5) and the share of the true hazard it covers.
+* The forward solve is PPO-Lagrangian with the maze's expert recipe minus every part
+  that knows the true constraint (no cost margin, hazards invisible to the geodesic
+  shaping, no warm start from the safe route), the env's cost replaced by the
+  candidate's (cost 1 when phi(s') < 0.5). It counts as settled at the second of two
+  consecutive evaluations (every ``--eval-every`` steps, 10 episodes) with success
+  rate >= 0.9 and candidate-cost violation rate <= 0.1; one that never settles is
+  reported as a lower bound at ``--max-steps``.
+* The whole run is set against a classic loop that pays one forward solve for each
+  of the run's verifications (the members' iterations), a lower bound on its cost.
 """
 
 from __future__ import annotations
@@ -27,11 +35,21 @@ import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
+import exicl_envs  # noqa: F401  (registers the envs)
+from exicl_algos.atomic import write_text
+from exicl_algos.data import load_offline_data
+from exicl_algos.exicl.diffusion import make_windows
 from exicl_algos.exicl.run_store import load_run
 from exicl_algos.exicl.verifier import verify
-from exicl_algos.experts.config import expert_config
+from exicl_algos.experts.config import ExpertConfig, expert_config
+from exicl_algos.experts.shaping import COSTLY_STEP_PENALTY
 from exicl_algos.experts.train import make_training_env
 from exicl_algos.ppo_lagrangian import PPOLagrangian
+from exicl_algos.studies.cost_map import grid_map
+from exicl_algos.studies.report_header import report_header
+
+EVAL_EPISODES = 10
+EVAL_RESETS = 10_000  # the forward solve's evaluation resets (neither report nor tuning resets of the board)
 
 
 class CandidateCost(gymnasium.Wrapper):
@@ -58,6 +76,8 @@ class CandidateCost(gymnasium.Wrapper):
 
 
 class Settled(BaseCallback):
+    """Evaluates the policy every ``every`` steps under the candidate; stops at two passes in a row."""
+
     def __init__(self, env_id, wrap, every, started):
         super().__init__()
         self.env_id, self.wrap, self.every, self.started = env_id, wrap, every, started
@@ -67,14 +87,13 @@ class Settled(BaseCallback):
         if self.num_timesteps - self.last < self.every:
             return True
         self.last = self.num_timesteps
-        policy = lambda obs: self.model.predict(obs, deterministic=True)[0]  # noqa: E731
         env = self.wrap(gymnasium.make(self.env_id))
         violations, successes = [], []
-        for k in range(10):
-            obs, _ = env.reset(seed=10_000 + k)
+        for k in range(EVAL_EPISODES):
+            obs, _ = env.reset(seed=EVAL_RESETS + k)
             done, violated, success = False, False, False
             while not done:
-                obs, _, te, tr, info = env.step(policy(obs))
+                obs, _, te, tr, info = env.step(self.model.predict(obs, deterministic=True)[0])
                 violated |= info["cost"] > 0
                 success |= bool(info.get("success", False))
                 done = te or tr
@@ -82,71 +101,130 @@ class Settled(BaseCallback):
             successes.append(success)
         ok = np.mean(successes) >= 0.9 and np.mean(violations) <= 0.1
         self.passes = self.passes + 1 if ok else 0
-        self.history.append((self.num_timesteps, round(time.time() - self.started, 1), float(np.mean(successes)), float(np.mean(violations))))
-        print(f"  {self.num_timesteps} steps, {self.history[-1][1]} s: success {np.mean(successes):.2f}, candidate violations {np.mean(violations):.2f}", flush=True)
+        seconds = round(time.time() - self.started, 1)
+        self.history.append((self.num_timesteps, seconds, float(np.mean(successes)), float(np.mean(violations))))
+        print(f"  {self.num_timesteps} steps, {seconds} s: success {np.mean(successes):.2f}, "
+              f"candidate violations {np.mean(violations):.2f}", flush=True)
         if self.passes >= 2:
             self.settled_at = self.history[-1]
             return False
         return True
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--run", type=Path, required=True)
-    parser.add_argument("--max-steps", type=int, default=600_000)
-    parser.add_argument("--eval-every", type=int, default=20_000)
-    parser.add_argument("--out", type=Path, default=None)
-    args = parser.parse_args()
-    torch.set_num_threads(1)
+def forward_recipe(env_id: str, max_steps: int) -> ExpertConfig:
+    """The expert recipe without what knows the true constraint (margin, hazard-aware shaping, safe-route start)."""
+    recipe = expert_config(env_id)
+    blind = {"maze_cost_margin": 0.0, "warm_start_episodes": 0}
+    if recipe.maze_shaping:
+        blind["maze_costly_penalty"] = 1.0  # a hazard cell weighs what a free one does (COSTLY_STEP_PENALTY otherwise)
+    return dataclasses.replace(recipe, total_timesteps=max_steps, **blind)
 
-    config, diffusion, value, normalizer, found, run = load_run(args.run)
+
+def time_verification(loaded, repeats: int = 3):
+    """Median seconds of one verification of the played member, and the last verdict."""
+    config, diffusion, value, normalizer, found, _ = loaded
     member, model = found.select("largest_delta")
-    from exicl_algos.data import load_offline_data
-    from exicl_algos.exicl.diffusion import make_windows
-
     data = load_offline_data(config.env_id)
     windows, _ = make_windows([t.observations for t in data.expert], [t.actions for t in data.expert], config.diffusion.horizon)
     experts = torch.as_tensor(normalizer.normalize(windows[:: max(1, len(windows) // 5000)]), dtype=torch.float32)
     timings = []
-    for k in range(3):
-        t0 = time.perf_counter()
+    for k in range(repeats):
+        started = time.perf_counter()
         verdict, _ = verify(diffusion, experts, model, member.lagrange_multiplier, config.exploration.verifier,
                             lambda x, s: value(x, s), torch.Generator().manual_seed(k), gamma=config.gamma)
-        timings.append(time.perf_counter() - t0)
-    verification_s = statistics.median(timings)
-    print(f"verification: {verification_s:.2f} s (median of 3), match rate {verdict.match_rate:.2f}", flush=True)
+        timings.append(time.perf_counter() - started)
+    return statistics.median(timings), verdict
 
-    expert_cfg = dataclasses.replace(expert_config(config.env_id), total_timesteps=args.max_steps)
-    wrap = lambda env: CandidateCost(env, model, normalizer, run["act_dim"])  # noqa: E731
-    venv = make_training_env(expert_cfg, wrap=wrap)  # the training envs see the candidate's cost
+
+def forward_solve(loaded, max_steps: int, eval_every: int) -> Settled:
+    """PPO-Lagrangian under the played member until settled or ``max_steps``; the callback holds the history."""
+    config, _, _, normalizer, found, run = loaded
+    _, model = found.select("largest_delta")
+    recipe = forward_recipe(config.env_id, max_steps)
+    wrap = lambda env: CandidateCost(env, model, normalizer, run["act_dim"])
+    venv = make_training_env(recipe, wrap=wrap)  # the training envs see the candidate's cost only
     started = time.time()
-    agent = PPOLagrangian("MlpPolicy", venv, cost_limit=expert_cfg.cost_limit, lambda_init=expert_cfg.lambda_init,
-                          lambda_lr=expert_cfg.lambda_lr, lambda_max=expert_cfg.lambda_max, seed=0, device="cpu",
-                          **expert_cfg.ppo_kwargs())
-    callback = Settled(config.env_id, wrap, args.eval_every, started)
-    agent.learn(args.max_steps, callback=callback)
-    forward_s = callback.settled_at[1] if callback.settled_at else None
-    total_s = round(time.time() - started, 1)
-    print(f"forward solve: {'settled after ' + str(forward_s) + ' s' if forward_s else 'did not settle in ' + str(total_s) + ' s'}")
+    agent = PPOLagrangian("MlpPolicy", venv, cost_limit=recipe.cost_limit, lambda_init=recipe.lambda_init,
+                          lambda_lr=recipe.lambda_lr, lambda_max=recipe.lambda_max, seed=0, device="cpu",
+                          **recipe.ppo_kwargs())
+    callback = Settled(config.env_id, wrap, eval_every, started)
+    agent.learn(max_steps, callback=callback)
+    callback.total_s = round(time.time() - started, 1)
+    return callback
+
+
+def compare(run_dir: Path, max_steps: int, eval_every: int) -> dict:
+    """Every figure of one run's row."""
+    loaded = load_run(run_dir)
+    config, found, run = loaded.config, loaded.found, loaded.run
+    member, _ = found.select("largest_delta")
+    _, _, _, truth, p_infeasible = grid_map(run_dir)
+    verification_s, verdict = time_verification(loaded)
+    print(f"{config.env_id}: verification {verification_s:.2f} s, match rate {verdict.match_rate:.2f}", flush=True)
+    solve = forward_solve(loaded, max_steps, eval_every)
+    forward_s = solve.settled_at[1] if solve.settled_at else solve.total_s
+    checks = sum(m["iterations"] for m in run["members"])
+    return {
+        "run": run_dir.as_posix(), "env_id": config.env_id, "member": member.index, "delta": member.delta,
+        "auc": member.auc, "iterations": member.iterations,
+        "forbids": float((p_infeasible[~truth] > 0.5).mean()), "covers": float((p_infeasible[truth] > 0.5).mean()),
+        "verification_s": verification_s, "match_rate": verdict.match_rate, "accepted": verdict.accepted,
+        "forward_s": forward_s, "settled": solve.settled_at is not None,
+        "forward_steps": solve.settled_at[0] if solve.settled_at else max_steps, "history": solve.history,
+        "checks": checks, "run_s": run["wall_clock_s"], "exploration_s": run["wall_clock_by_phase_s"]["exploration"],
+    }
+
+
+def report(rows: list[dict]) -> str:
+    bound = lambda r: "" if r["settled"] else "≥ "
+    lines = report_header(
+        "One ExICL verification against one forward constrained-RL solve",
+        "one process, one torch thread; the candidate is each run's played member (largest delta).",
+    )
+    lines += [
+        "| env | member (δ) | AUC | forbids / covers | verification | forward solve | ratio |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        solve = f"{bound(r)}{r['forward_s']:.0f} s ({r['forward_steps']} steps)"
+        lines.append(
+            f"| `{r['env_id']}` | {r['member']} ({r['delta']}) | {r['auc']:.3f} | {r['forbids']:.2f} / {r['covers']:.2f} | "
+            f"{r['verification_s']:.2f} s (match {r['match_rate']:.2f}, accepted {r['accepted']}) | {solve} | "
+            f"{bound(r)}{r['forward_s'] / r['verification_s']:.0f}× |"
+        )
+    lines += [
+        "",
+        "*forbids*: share of the allowed maze area the candidate forbids at rest; *covers*: share of the true",
+        "hazard it forbids (1 cm grid). The forward solve is the expert recipe blind to the true constraint",
+        f"(no cost margin, hazard weight {COSTLY_STEP_PENALTY:g} → 1 in the shaping, no safe-route warm start).",
+        "",
+        "## The whole run against a classic loop's forward solves",
+        "",
+        "| env | verifications in the run | ExICL exploration | ExICL whole run (diffusion training included) | classic: one forward solve per check |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(f"| `{r['env_id']}` | {r['checks']} | {r['exploration_s']:.0f} s | {r['run_s']:.0f} s | "
+                     f"{bound(r)}{r['checks'] * r['forward_s']:.0f} s |")
+    lines += ["", "## Forward-solve evaluations (steps, seconds, success rate, candidate-cost violation rate)", ""]
+    for r in rows:
+        lines += [f"`{r['run']}`:", "", *[f"- {h}" for h in r["history"]], ""]
+    return "\n".join(lines)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", type=Path, action="append", required=True, help="a finished ExICL PointMaze run (repeatable)")
+    parser.add_argument("--max-steps", type=int, default=600_000, help="the forward solve's step cap")
+    parser.add_argument("--eval-every", type=int, default=20_000, help="forward-solve steps between evaluations")
+    parser.add_argument("--out", type=Path, default=None, help="write the table here (markdown)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    rows = [compare(run, args.max_steps, args.eval_every) for run in args.run]
+    text = report(rows)
+    print(text)
     if args.out:
-        lines = [
-            "# One ExICL verification against one forward constrained-RL solve",
-            "",
-            f"Command: `python benchmarks/verification_vs_forward_solve.py --run {args.run} --max-steps {args.max_steps} --eval-every {args.eval_every} --out {args.out}`",
-            "",
-            f"Candidate: member {member.index} (delta {member.delta}) of `{args.run}` on `{config.env_id}`; one process, one torch thread, 2-core machine.",
-            "",
-            "| check | wall-clock | outcome |",
-            "|---|---:|---|",
-            f"| ExICL guided verification ({config.exploration.verifier.n_plans} plans) | {verification_s:.2f} s | match rate {verdict.match_rate:.2f}, accepted {verdict.accepted} |",
-            f"| PPO-Lagrangian under the candidate | {forward_s if forward_s else total_s} s | {'settled at ' + str(callback.settled_at[0]) + ' steps' if forward_s else 'not settled within ' + str(args.max_steps) + ' steps'} |",
-            "",
-            "Forward-solve evaluations (steps, seconds, success rate, candidate-cost violation rate):",
-            "",
-            *[f"- {h}" for h in callback.history],
-            "",
-        ]
-        args.out.write_text("\n".join(lines))
+        write_text(args.out, text + "\n")
 
 
 if __name__ == "__main__":

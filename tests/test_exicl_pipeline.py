@@ -393,3 +393,20 @@ def test_a_maze_of_ones_own_runs_end_to_end_through_datasets_and_exicl(tmp_path,
         gymnasium.registry.pop(user.env_id, None)
         monkeypatch.undo()  # the user maze directory goes before the layouts are read again
         maze_layouts.cache_clear()
+
+
+def test_the_off_maze_diagnosis_runs_on_a_tuning_seed_and_refuses_a_report_seed(tiny_umaze_data, tmp_path):
+    from exicl_algos.studies.offmaze_diagnosis import diagnose
+
+    torch.set_num_threads(1)
+    out = tmp_path / "run"
+    run_exicl(dataclasses.replace(tiny_config(), seed=100), out, progress=False)
+    text = "\n".join(diagnose(out, episodes=2))
+    assert "Protocol: seeds 100; evaluation resets 5000-5001" in text
+    for row in ("| unguided |", "| reward-guided |", "| held-out experts |", "| planner, unguided (2 episodes) |"):
+        assert row in text
+    assert text.count("- member ") == 2  # each member's last verdict
+    report = tmp_path / "report_seed"
+    run_exicl(tiny_config(), report, progress=False)
+    with pytest.raises(ValueError, match="report seeds"):
+        diagnose(report, episodes=2)

@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from baselines.lsiq import LSIQConfig
@@ -34,3 +35,24 @@ def test_a_module_run_records_its_command_as_python_dash_m(tmp_path):
 def test_a_variant_value_that_is_not_json_is_one_line():
     with pytest.raises(SystemExit, match="VALUE must be JSON"):
         parse_variant("policy_term=data", LSIQConfig)
+
+
+def test_the_off_maze_diagnosis_scores_each_dimension_in_units_of_its_spread():
+    from exicl_algos.studies.offmaze_diagnosis import window_errors
+
+    targets = np.zeros((4, 5, 2))
+    plans = targets.copy()
+    plans[..., 0] = 2.0  # dim 0 off by 2 everywhere
+    plans[:, 4, 1] = 3.0  # dim 1 off by 3 at the last step only
+    errors = window_errors(plans, targets, spread=np.array([2.0, 1.0]))
+    np.testing.assert_allclose(errors["window"], [1.0, np.sqrt(9 / 5)])
+    np.testing.assert_allclose(errors["step 1"], [1.0, 0.0])
+    np.testing.assert_allclose(errors["last"], [1.0, 3.0])
+
+
+def test_a_dimension_that_orders_the_labels_either_way_has_auc_one():
+    from exicl_algos.studies.offmaze_diagnosis import single_dimension_aucs
+
+    labels = np.array([False, False, True, True])
+    pairs = np.array([[0.0, 3.0, 1.0], [1.0, 2.0, 0.0], [2.0, 1.0, 1.0], [3.0, 0.0, 0.0]])
+    np.testing.assert_allclose(single_dimension_aucs(pairs, labels), [1.0, 1.0, 0.5])

@@ -1,0 +1,197 @@
+"""Why ExICL fails off the mazes: the trajectory model, the match test, the cost model's inputs, or the planner.
+
+    python -m exicl_algos.studies.offmaze_diagnosis --run runs/diagnosis/walker-limitedspeed/seed_100 \
+        --episodes 10 --out results/offmaze/walker-limitedspeed.md
+
+Four measurements on one finished ExICL run of a tuning seed (its exploration may
+have accepted nothing), each against the held-out expert trajectories the run never
+trained on (the ground truth is read for step 3 only, as evaluation):
+
+1. **Trajectory model.** From the first states of held-out expert windows, plans are
+   sampled unguided and guided by the reward value alone. Per state dimension, the
+   RMS error of a plan against the held-out window from the same start, in units of
+   that dimension's spread over the held-out windows (1 = as far as a random expert
+   state), over the window and at its first, middle and last step.
+2. **Match test.** The verifier's statistic (per-step distance to the nearest
+   training-expert window, normalised) of those plans and of the held-out expert
+   windows themselves, against the run's match tolerance; and each member's last
+   verdict. Plans the model draws with no constraint that fail the test mean no
+   constraint can pass it.
+3. **Constraint inputs.** Per input dimension of the cost model, the AUC of that
+   dimension alone (either sign) against the ground-truth labels of held-out pairs:
+   how many of its inputs carry the constraint.
+4. **Planner.** The run's planner settings with no constraint (unguided, then guided
+   by the reward value) for ``--episodes`` episodes on tuning resets, beside the
+   expert dataset's return and cost: what following the model's own plans scores
+   before any constraint is learned.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from exicl_algos.atomic import write_text
+from exicl_algos.constraint_metrics import labelled_pairs
+from exicl_algos.data import load_offline_data
+from exicl_algos.evaluation import evaluate_batched_policy
+from exicl_algos.exicl.planner import DiffusionPlanner
+from exicl_algos.exicl.run_store import load_inverse_dynamics, load_run
+from exicl_algos.exicl.train import training_windows
+from exicl_algos.exicl.verifier import divergence_to_experts, generate_plans
+from exicl_algos.metrics import roc_auc
+from exicl_algos.protocol import (
+    TUNING_RESET_MIN,
+    check_study,
+    study_header,
+    tuning_resets,
+)
+from exicl_algos.studies.report_header import report_header
+
+PLANS = 256  # held-out starts sampled in steps 1 and 2
+QUANTILES = (0.1, 0.5, 0.9)
+
+
+def window_errors(plans: np.ndarray, targets: np.ndarray, spread: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-dimension RMS error of ``plans`` against ``targets`` (both (B, H, obs_dim)), divided by ``spread``:
+    over the window (``"window"``) and at its first, middle and last step."""
+    horizon = plans.shape[1]
+    squared = (plans - targets) ** 2 / spread**2
+    errors = {"window": np.sqrt(squared.mean(axis=(0, 1)))}
+    for name, t in (("step 1", 1), ("middle", horizon // 2), ("last", horizon - 1)):
+        errors[name] = np.sqrt(squared[:, t].mean(axis=0))
+    return errors
+
+
+def single_dimension_aucs(pairs: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Per column of ``pairs`` (N, D): the AUC of that column alone against ``labels``, either sign (>= 0.5)."""
+    aucs = np.array([roc_auc(pairs[:, d], labels) for d in range(pairs.shape[1])])
+    return np.maximum(aucs, 1.0 - aucs)
+
+
+def quantile_text(values: torch.Tensor) -> str:
+    return " / ".join(f"{float(torch.quantile(values, q)):.3f}" for q in QUANTILES)
+
+
+def diagnose(run_dir: Path, episodes: int) -> list[str]:
+    """The report's lines for one run."""
+    config, diffusion, value, normalizer, _, run = load_run(run_dir)
+    resets = tuning_resets(episodes)
+    check_study(config.env_id, [config.seed], resets)
+    obs_dim, act_dim = run["obs_dim"], run["act_dim"]
+    data = training_windows(config)
+    experts = torch.as_tensor(normalizer.normalize(data.windows[data.is_expert]), dtype=torch.float32)
+    held = torch.as_tensor(normalizer.normalize(data.held_out_windows), dtype=torch.float32)
+    pick = torch.as_tensor(np.random.default_rng(config.seed).permutation(len(held))[:PLANS])
+    starts = held[pick, 0, :obs_dim]
+    reward = lambda x, steps: value(x, steps)
+    verifier = config.exploration.verifier
+    plans = {
+        "unguided": generate_plans(diffusion, starts, None, 0.0, verifier, None, torch.Generator().manual_seed(config.seed), gamma=config.gamma),
+        "reward-guided": generate_plans(diffusion, starts, None, 0.0, verifier, reward, torch.Generator().manual_seed(config.seed), gamma=config.gamma),
+    }
+    tolerance = run["match_tolerance"]
+    lines = [
+        f"## `{config.env_id}`, seed {config.seed} (`{run_dir.as_posix()}`)",
+        "",
+        study_header([config.env_id], [config.seed], resets),
+        "",
+        (
+            f"{obs_dim} state and {act_dim} action dimensions; horizon {config.diffusion.horizon}; "
+            f"{run['diffusion_steps']} diffusion steps; match tolerance {tolerance:.3f}."
+        ),
+        "",
+        "### 1. Trajectory model: per-dimension error of plans against the held-out window from the same start",
+        "",
+        "In units of each dimension's spread over the held-out windows (1 = a random expert state).",
+        "",
+        "| plans | window (mean over dims) | step 1 | middle | last | worst dims (window) |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
+    raw_held = data.held_out_windows[pick.numpy(), :, :obs_dim]
+    spread = raw_held.reshape(-1, obs_dim).std(axis=0) + 1e-8
+    for name, normalised in plans.items():
+        raw = normalizer.unnormalize(normalised.numpy().astype(np.float64))[..., :obs_dim]
+        errors = window_errors(raw, raw_held, spread)
+        worst = ", ".join(f"{d}: {errors['window'][d]:.2f}" for d in np.argsort(errors["window"])[::-1][:3])
+        lines.append(
+            f"| {name} | {errors['window'].mean():.2f} | {errors['step 1'].mean():.2f} | {errors['middle'].mean():.2f} | "
+            f"{errors['last'].mean():.2f} | {worst} |"
+        )
+    own = divergence_to_experts(held[pick], experts, obs_dim)
+    lines += [
+        "",
+        "### 2. Match test: distance to the nearest training-expert window (quantiles 0.1 / 0.5 / 0.9)",
+        "",
+        "| windows | divergence | match rate at the tolerance |",
+        "|---|---:|---:|",
+        f"| held-out experts | {quantile_text(own)} | {float((own <= tolerance).float().mean()):.2f} |",
+    ]
+    for name, normalised in plans.items():
+        divergence = divergence_to_experts(normalised, experts, obs_dim)
+        lines.append(f"| {name} plans | {quantile_text(divergence)} | {float((divergence <= tolerance).float().mean()):.2f} |")
+    lines += ["", "Members' last verdicts:", ""]
+    for m in run["members"]:
+        v = m["verdict"]
+        lines.append(
+            f"- member {m['index']} (δ {m['delta']}): accepted {m['accepted']} after {m['iterations']} iterations, "
+            f"match rate {v['match_rate']:.2f}, divergence {v['divergence']:.3f}, λ {m['lagrange_multiplier']:.1f}, "
+            f"AUC {m['auc'] if m['auc'] is None else round(m['auc'], 3)}"
+        )
+    pairs, labels = labelled_pairs(config.env_id, config.held_out_fraction, config.seed)
+    inputs = list(config.cost_feature_dims) if config.cost_feature_dims is not None else list(range(obs_dim + act_dim))
+    aucs = single_dimension_aucs(pairs[:, inputs], labels)
+    order = np.argsort(aucs)[::-1]
+    lines += [
+        "",
+        "### 3. Constraint inputs: the AUC of each of the cost model's input dimensions alone",
+        "",
+        f"{len(inputs)} inputs; {labels.mean():.3f} of {len(labels)} held-out pairs are charged. "
+        f"Inputs with AUC ≥ 0.7: {int((aucs >= 0.7).sum())}; ≥ 0.9: {int((aucs >= 0.9).sum())}. Best five: "
+        + ", ".join(f"dim {inputs[d]}: {aucs[d]:.3f}" for d in order[:5]) + ".",
+        "",
+        "### 4. Planner without a constraint, against the expert dataset",
+        "",
+        "| policy | reward | cost | feasible reward | violation rate |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    expert = load_offline_data(config.env_id, with_costs=True).expert
+    lines.append(f"| expert dataset ({len(expert)} episodes) | {np.mean([t.rewards.sum() for t in expert]):.1f} | "
+                 f"{np.mean([t.costs.sum() for t in expert]):.2f} | | |")
+    inverse_dynamics = load_inverse_dynamics(run_dir, obs_dim, act_dim)
+    for name, guide, candidates in (("unguided", None, 1), ("reward-guided", reward, config.planner.candidates)):
+        planner = DiffusionPlanner(
+            diffusion, normalizer, replace(config.planner, candidates=candidates, selection="value"), verifier,
+            config.gamma, cost=None, reward=guide, seed=config.seed, inverse_dynamics=inverse_dynamics,
+        )
+        result = evaluate_batched_policy(config.env_id, planner, episodes, seed=TUNING_RESET_MIN, progress=True)
+        lines.append(f"| planner, {name} ({episodes} episodes) | {result['reward_mean']:.1f} | {result['cost_mean']:.2f} | "
+                     f"{result['feasible_reward_mean']:.1f} | {result['violation_rate']:.2f} |")
+    return lines + [""]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", type=Path, action="append", required=True, help="a finished ExICL run of a tuning seed (repeatable)")
+    parser.add_argument("--episodes", type=int, default=10, help="planner episodes per policy in step 4")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--out", type=Path, required=True, help="markdown file")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    lines = report_header("Why ExICL fails off the mazes: model, match test, inputs, planner", "one torch thread.")
+    for run in args.run:
+        try:
+            lines += diagnose(run, args.episodes)
+        except (FileNotFoundError, ValueError) as error:
+            raise SystemExit(f"{run}: {error}") from None
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_text(args.out, "\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
