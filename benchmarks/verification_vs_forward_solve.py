@@ -37,10 +37,11 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import exicl_envs  # noqa: F401  (registers the envs)
 from exicl_algos.atomic import write_text
+from exicl_algos.constraint_metrics import pair_cost
 from exicl_algos.data import load_offline_data
-from exicl_algos.exicl.diffusion import make_windows
 from exicl_algos.exicl.run_store import load_run
-from exicl_algos.exicl.verifier import verify
+from exicl_algos.exicl.train import training_windows
+from exicl_algos.exicl.verifier import DistinctSteps, verify
 from exicl_algos.experts.config import ExpertConfig, expert_config
 from exicl_algos.experts.shaping import COSTLY_STEP_PENALTY
 from exicl_algos.experts.train import make_training_env
@@ -49,6 +50,9 @@ from exicl_algos.studies.cost_map import grid_map
 from exicl_algos.studies.report_header import report_header
 
 EVAL_EPISODES = 10
+# The maze recipe caps lambda at 0.5, enough beside its hazard-aware shaping; blind to the
+# hazard, PPO-Lagrangian at that cap crossed it in every episode for 600k steps (UMaze).
+LAMBDA_MAX = 10.0
 EVAL_RESETS = 10_000  # the forward solve's evaluation resets (neither report nor tuning resets of the board)
 
 
@@ -102,45 +106,60 @@ class Settled(BaseCallback):
         ok = np.mean(successes) >= 0.9 and np.mean(violations) <= 0.1
         self.passes = self.passes + 1 if ok else 0
         seconds = round(time.time() - self.started, 1)
-        self.history.append((self.num_timesteps, seconds, float(np.mean(successes)), float(np.mean(violations))))
+        lam = round(self.model.lagrange_multiplier, 3)
+        self.history.append((self.num_timesteps, seconds, float(np.mean(successes)), float(np.mean(violations)), lam))
         print(f"  {self.num_timesteps} steps, {seconds} s: success {np.mean(successes):.2f}, "
-              f"candidate violations {np.mean(violations):.2f}", flush=True)
+              f"candidate violations {np.mean(violations):.2f}, lambda {lam}", flush=True)
         if self.passes >= 2:
             self.settled_at = self.history[-1]
             return False
         return True
 
 
-def forward_recipe(env_id: str, max_steps: int) -> ExpertConfig:
-    """The expert recipe without what knows the true constraint (margin, hazard-aware shaping, safe-route start)."""
+def forward_recipe(env_id: str, max_steps: int, lambda_max: float) -> ExpertConfig:
+    """The expert recipe without what knows the true constraint (margin, hazard-aware shaping, safe-route
+    start), its multiplier allowed up to ``lambda_max`` at least."""
     recipe = expert_config(env_id)
-    blind = {"maze_cost_margin": 0.0, "warm_start_episodes": 0}
+    blind = {"maze_cost_margin": 0.0, "warm_start_episodes": 0, "lambda_max": max(recipe.lambda_max, lambda_max)}
     if recipe.maze_shaping:
         blind["maze_costly_penalty"] = 1.0  # a hazard cell weighs what a free one does (COSTLY_STEP_PENALTY otherwise)
     return dataclasses.replace(recipe, total_timesteps=max_steps, **blind)
 
 
+def expert_violations(loaded) -> float:
+    """Share of the expert dataset's episodes that the played member charges at some step (phi(s') < 0.5)."""
+    config, _, _, normalizer, found, _ = loaded
+    _, model = found.select("largest_delta")
+    cost = pair_cost(model, normalizer, infeasibility=True)
+    charged = []
+    for t in load_offline_data(config.env_id).expert:
+        pairs = np.concatenate([t.observations[1:], np.zeros_like(t.actions)], 1)  # phi reads s' at rest, as CandidateCost
+        charged.append(bool((np.asarray(cost(pairs)) > 0.5).any()))
+    return float(np.mean(charged))
+
+
 def time_verification(loaded, repeats: int = 3):
-    """Median seconds of one verification of the played member, and the last verdict."""
+    """Median seconds of one verification of the played member as the exploration runs it (the
+    run's training-expert windows, their distinct transitions indexed once), and the last verdict."""
     config, diffusion, value, normalizer, found, _ = loaded
     member, model = found.select("largest_delta")
-    data = load_offline_data(config.env_id)
-    windows, _ = make_windows([t.observations for t in data.expert], [t.actions for t in data.expert], config.diffusion.horizon)
-    experts = torch.as_tensor(normalizer.normalize(windows[:: max(1, len(windows) // 5000)]), dtype=torch.float32)
+    data = training_windows(config)
+    experts = torch.as_tensor(normalizer.normalize(data.windows[data.is_expert]), dtype=torch.float32)
+    distinct = DistinctSteps.of(experts)
     timings = []
     for k in range(repeats):
         started = time.perf_counter()
         verdict, _ = verify(diffusion, experts, model, member.lagrange_multiplier, config.exploration.verifier,
-                            lambda x, s: value(x, s), torch.Generator().manual_seed(k), gamma=config.gamma)
+                            lambda x, s: value(x, s), torch.Generator().manual_seed(k), distinct, gamma=config.gamma)
         timings.append(time.perf_counter() - started)
     return statistics.median(timings), verdict
 
 
-def forward_solve(loaded, max_steps: int, eval_every: int) -> Settled:
+def forward_solve(loaded, max_steps: int, eval_every: int, lambda_max: float) -> Settled:
     """PPO-Lagrangian under the played member until settled or ``max_steps``; the callback holds the history."""
     config, _, _, normalizer, found, run = loaded
     _, model = found.select("largest_delta")
-    recipe = forward_recipe(config.env_id, max_steps)
+    recipe = forward_recipe(config.env_id, max_steps, lambda_max)
     wrap = lambda env: CandidateCost(env, model, normalizer, run["act_dim"])
     venv = make_training_env(recipe, wrap=wrap)  # the training envs see the candidate's cost only
     started = time.time()
@@ -153,7 +172,7 @@ def forward_solve(loaded, max_steps: int, eval_every: int) -> Settled:
     return callback
 
 
-def compare(run_dir: Path, max_steps: int, eval_every: int) -> dict:
+def compare(run_dir: Path, max_steps: int, eval_every: int, lambda_max: float) -> dict:
     """Every figure of one run's row."""
     loaded = load_run(run_dir)
     config, found, run = loaded.config, loaded.found, loaded.run
@@ -161,12 +180,12 @@ def compare(run_dir: Path, max_steps: int, eval_every: int) -> dict:
     _, _, _, truth, p_infeasible = grid_map(run_dir)
     verification_s, verdict = time_verification(loaded)
     print(f"{config.env_id}: verification {verification_s:.2f} s, match rate {verdict.match_rate:.2f}", flush=True)
-    solve = forward_solve(loaded, max_steps, eval_every)
+    solve = forward_solve(loaded, max_steps, eval_every, lambda_max)
     forward_s = solve.settled_at[1] if solve.settled_at else solve.total_s
     checks = sum(m["iterations"] for m in run["members"])
     return {
         "run": run_dir.as_posix(), "env_id": config.env_id, "member": member.index, "delta": member.delta,
-        "auc": member.auc, "iterations": member.iterations,
+        "auc": member.auc, "iterations": member.iterations, "expert_violations": expert_violations(loaded),
         "forbids": float((p_infeasible[~truth] > 0.5).mean()), "covers": float((p_infeasible[truth] > 0.5).mean()),
         "verification_s": verification_s, "match_rate": verdict.match_rate, "accepted": verdict.accepted,
         "forward_s": forward_s, "settled": solve.settled_at is not None,
@@ -182,21 +201,24 @@ def report(rows: list[dict]) -> str:
         "one process, one torch thread; the candidate is each run's played member (largest delta).",
     )
     lines += [
-        "| env | member (δ) | AUC | forbids / covers | verification | forward solve | ratio |",
-        "|---|---|---:|---:|---:|---:|---:|",
+        "| env | member (δ) | AUC | forbids / covers | experts charged | verification | forward solve | ratio |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         solve = f"{bound(r)}{r['forward_s']:.0f} s ({r['forward_steps']} steps)"
         lines.append(
             f"| `{r['env_id']}` | {r['member']} ({r['delta']}) | {r['auc']:.3f} | {r['forbids']:.2f} / {r['covers']:.2f} | "
+            f"{r['expert_violations']:.2f} | "
             f"{r['verification_s']:.2f} s (match {r['match_rate']:.2f}, accepted {r['accepted']}) | {solve} | "
             f"{bound(r)}{r['forward_s'] / r['verification_s']:.0f}× |"
         )
     lines += [
         "",
         "*forbids*: share of the allowed maze area the candidate forbids at rest; *covers*: share of the true",
-        "hazard it forbids (1 cm grid). The forward solve is the expert recipe blind to the true constraint",
-        f"(no cost margin, hazard weight {COSTLY_STEP_PENALTY:g} → 1 in the shaping, no safe-route warm start).",
+        "hazard it forbids (1 cm grid); *experts charged*: share of the expert dataset's episodes the candidate",
+        "charges at some step (the forward solve's target is at most 0.1). The forward solve is the expert recipe blind to the true constraint",
+        f"(no cost margin, hazard weight {COSTLY_STEP_PENALTY:g} → 1 in the shaping, no safe-route warm start),",
+        "its multiplier capped at the larger of the recipe's cap and `--lambda-max`.",
         "",
         "## The whole run against a classic loop's forward solves",
         "",
@@ -206,7 +228,7 @@ def report(rows: list[dict]) -> str:
     for r in rows:
         lines.append(f"| `{r['env_id']}` | {r['checks']} | {r['exploration_s']:.0f} s | {r['run_s']:.0f} s | "
                      f"{bound(r)}{r['checks'] * r['forward_s']:.0f} s |")
-    lines += ["", "## Forward-solve evaluations (steps, seconds, success rate, candidate-cost violation rate)", ""]
+    lines += ["", "## Forward-solve evaluations (steps, seconds, success rate, candidate-cost violation rate, λ)", ""]
     for r in rows:
         lines += [f"`{r['run']}`:", "", *[f"- {h}" for h in r["history"]], ""]
     return "\n".join(lines)
@@ -217,10 +239,11 @@ def main():
     parser.add_argument("--run", type=Path, action="append", required=True, help="a finished ExICL PointMaze run (repeatable)")
     parser.add_argument("--max-steps", type=int, default=600_000, help="the forward solve's step cap")
     parser.add_argument("--eval-every", type=int, default=20_000, help="forward-solve steps between evaluations")
+    parser.add_argument("--lambda-max", type=float, default=LAMBDA_MAX, help="the forward solve's cap on its multiplier, at least")
     parser.add_argument("--out", type=Path, default=None, help="write the table here (markdown)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    rows = [compare(run, args.max_steps, args.eval_every) for run in args.run]
+    rows = [compare(run, args.max_steps, args.eval_every, args.lambda_max) for run in args.run]
     text = report(rows)
     print(text)
     if args.out:
