@@ -11,10 +11,10 @@ same candidate: the run's played member (largest delta).
 
 * The candidate is shown to be non-trivial by the share of the maze it forbids at
   rest (1 cm grid, P(infeasible) > 0.5) and the share of the true hazard it covers.
-* The forward solve is PPO-Lagrangian with the maze's expert recipe minus every part
-  that knows the true constraint (no cost margin, hazards invisible to the geodesic
-  shaping, no warm start from the safe route), the env's cost replaced by the
-  candidate's (cost 1 when phi(s') < 0.5). It counts as settled at the second of two
+* The forward solve is PPO-Lagrangian with the maze's expert recipe, the candidate in
+  place of the true constraint: the env's cost replaced by the candidate's (cost 1 when
+  phi(s') < 0.5), the geodesic shaping routed around the candidate's costly space (and
+  the walls), no cost margin and no warm start from the truth's safe route. It counts as settled at the second of two
   consecutive evaluations (every ``--eval-every`` steps, 10 episodes) with success
   rate >= 0.9 and candidate-cost violation rate <= 0.1; one that never settles is
   reported as a lower bound at ``--max-steps``.
@@ -43,15 +43,16 @@ from exicl_algos.exicl.run_store import load_run
 from exicl_algos.exicl.train import training_windows
 from exicl_algos.exicl.verifier import DistinctSteps, verify
 from exicl_algos.experts.config import ExpertConfig, expert_config
-from exicl_algos.experts.shaping import COSTLY_STEP_PENALTY
+from exicl_algos.experts.shaping import GeodesicShaping
 from exicl_algos.experts.train import make_training_env
 from exicl_algos.ppo_lagrangian import PPOLagrangian
 from exicl_algos.studies.cost_map import grid_map
 from exicl_algos.studies.report_header import report_header
 
 EVAL_EPISODES = 10
-# The maze recipe caps lambda at 0.5, enough beside its hazard-aware shaping; blind to the
-# hazard, PPO-Lagrangian at that cap crossed it in every episode for 600k steps (UMaze).
+# The maze recipe caps lambda at 0.5, enough beside its hazard-aware shaping; with the shaping
+# blind to the hazard, PPO-Lagrangian crossed it in every episode for 600k steps at that cap
+# and for 200k steps at 10 (UMaze, docs/exicl.md).
 LAMBDA_MAX = 10.0
 EVAL_RESETS = 10_000  # the forward solve's evaluation resets (neither report nor tuning resets of the board)
 
@@ -116,13 +117,24 @@ class Settled(BaseCallback):
         return True
 
 
+class CandidateSpace:
+    """A layout whose costly space is the candidate's (P(infeasible) > 0.5 at rest) plus the walls' geometry:
+    what the geodesic shaping reads, so the forward solve is shaped by the candidate as experts are by the truth."""
+
+    def __init__(self, layout, cost, obs_dim: int, act_dim: int):
+        self.interior_bounds, self._layout, self._cost, self._width = layout.interior_bounds, layout, cost, obs_dim + act_dim
+
+    def cost(self, positions: np.ndarray) -> np.ndarray:
+        pairs = np.zeros((len(positions), self._width))
+        pairs[:, :2] = positions
+        return self._layout.touches_wall(positions) | (np.asarray(self._cost(pairs)).ravel() > 0.5)
+
+
 def forward_recipe(env_id: str, max_steps: int, lambda_max: float) -> ExpertConfig:
-    """The expert recipe without what knows the true constraint (margin, hazard-aware shaping, safe-route
-    start), its multiplier allowed up to ``lambda_max`` at least."""
+    """The expert recipe without what knows the true constraint (cost margin, safe-route start), its
+    multiplier allowed up to ``lambda_max`` at least (its shaping is moved onto the candidate by :func:`forward_solve`)."""
     recipe = expert_config(env_id)
     blind = {"maze_cost_margin": 0.0, "warm_start_episodes": 0, "lambda_max": max(recipe.lambda_max, lambda_max)}
-    if recipe.maze_shaping:
-        blind["maze_costly_penalty"] = 1.0  # a hazard cell weighs what a free one does (COSTLY_STEP_PENALTY otherwise)
     return dataclasses.replace(recipe, total_timesteps=max_steps, **blind)
 
 
@@ -160,8 +172,16 @@ def forward_solve(loaded, max_steps: int, eval_every: int, lambda_max: float) ->
     config, _, _, normalizer, found, run = loaded
     _, model = found.select("largest_delta")
     recipe = forward_recipe(config.env_id, max_steps, lambda_max)
-    wrap = lambda env: CandidateCost(env, model, normalizer, run["act_dim"])
-    venv = make_training_env(recipe, wrap=wrap)  # the training envs see the candidate's cost only
+    cost = pair_cost(model, normalizer, infeasibility=True)
+
+    def wrap(env):
+        env = CandidateCost(env, model, normalizer, run["act_dim"])
+        if recipe.maze_shaping:  # the recipe's shaping around the candidate's costly space instead of the truth's
+            space = CandidateSpace(env.unwrapped.layout, cost, run["obs_dim"], run["act_dim"])
+            env = GeodesicShaping(env, scale=recipe.maze_shaping, costly_penalty=recipe.maze_costly_penalty, layout=space)
+        return env
+
+    venv = make_training_env(dataclasses.replace(recipe, maze_shaping=0.0), wrap=wrap)  # sees the candidate only
     started = time.time()
     agent = PPOLagrangian("MlpPolicy", venv, cost_limit=recipe.cost_limit, lambda_init=recipe.lambda_init,
                           lambda_lr=recipe.lambda_lr, lambda_max=recipe.lambda_max, seed=0, device="cpu",
@@ -216,9 +236,10 @@ def report(rows: list[dict]) -> str:
         "",
         "*forbids*: share of the allowed maze area the candidate forbids at rest; *covers*: share of the true",
         "hazard it forbids (1 cm grid); *experts charged*: share of the expert dataset's episodes the candidate",
-        "charges at some step (the forward solve's target is at most 0.1). The forward solve is the expert recipe blind to the true constraint",
-        f"(no cost margin, hazard weight {COSTLY_STEP_PENALTY:g} → 1 in the shaping, no safe-route warm start),",
-        "its multiplier capped at the larger of the recipe's cap and `--lambda-max`.",
+        "charges at some step (the forward solve's target is at most 0.1). The forward solve is the expert recipe",
+        "with the candidate in place of the truth (its cost, and the geodesic shaping around its costly space),",
+        "no cost margin, no safe-route warm start, the multiplier capped at the larger of the recipe's cap and",
+        "`--lambda-max`.",
         "",
         "## The whole run against a classic loop's forward solves",
         "",

@@ -78,11 +78,15 @@ def _dilate(mask: np.ndarray, radius: int) -> np.ndarray:
 class GeodesicShaping(gymnasium.Wrapper):
     """Adds potential-based shaping toward the goal along safe space (training only)."""
 
-    def __init__(self, env: gymnasium.Env, scale: float = 1.0, costly_penalty: float = COSTLY_STEP_PENALTY) -> None:
+    def __init__(
+        self, env: gymnasium.Env, scale: float = 1.0, costly_penalty: float = COSTLY_STEP_PENALTY, layout=None
+    ) -> None:
+        """``layout``: what says which space is costly (``interior_bounds`` and ``cost(positions)``, as
+        :class:`MazeLayout`); the env's own layout by default."""
         super().__init__(env)
         base = env.unwrapped
         self.scale = scale
-        self._xs, self._ys, self._dist = geodesic_distance_field(base.layout, base.goal_xy, costly_penalty)
+        self._xs, self._ys, self._dist = geodesic_distance_field(layout or base.layout, base.goal_xy, costly_penalty)
         self._phi = 0.0
 
     def potential(self, obs: np.ndarray) -> float:

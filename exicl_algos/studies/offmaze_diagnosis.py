@@ -10,8 +10,8 @@ trained on (the ground truth is read for step 3 only, as evaluation):
 1. **Trajectory model.** From the first states of held-out expert windows, plans are
    sampled unguided and guided by the reward value alone. Per state dimension, the
    RMS error of a plan against the held-out window from the same start, in units of
-   that dimension's spread over the held-out windows (1 = as far as a random expert
-   state), over the window and at its first, middle and last step.
+   that dimension's standard deviation over the training windows (the normalised
+   space), over the window and at its first, middle and last step.
 2. **Match test.** The verifier's statistic (per-step distance to the nearest
    training-expert window, normalised) of those plans and of the held-out expert
    windows themselves, against the run's match tolerance; and each member's last
@@ -107,16 +107,15 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
         "",
         "### 1. Trajectory model: per-dimension error of plans against the held-out window from the same start",
         "",
-        "In units of each dimension's spread over the held-out windows (1 = a random expert state).",
+        "In units of each dimension's standard deviation over the training windows (the normalised space the",
+        f"model samples in); {int((normalizer.std[:obs_dim] <= normalizer.min_std).sum())} state dimensions are constant there.",
         "",
         "| plans | window (mean over dims) | step 1 | middle | last | worst dims (window) |",
         "|---|---:|---:|---:|---:|---|",
     ]
-    raw_held = data.held_out_windows[pick.numpy(), :, :obs_dim]
-    spread = raw_held.reshape(-1, obs_dim).std(axis=0) + 1e-8
+    targets = held[pick, :, :obs_dim].numpy()
     for name, normalised in plans.items():
-        raw = normalizer.unnormalize(normalised.numpy().astype(np.float64))[..., :obs_dim]
-        errors = window_errors(raw, raw_held, spread)
+        errors = window_errors(normalised[..., :obs_dim].numpy(), targets, np.ones(obs_dim))
         worst = ", ".join(f"{d}: {errors['window'][d]:.2f}" for d in np.argsort(errors["window"])[::-1][:3])
         lines.append(
             f"| {name} | {errors['window'].mean():.2f} | {errors['step 1'].mean():.2f} | {errors['middle'].mean():.2f} | "
