@@ -14,7 +14,9 @@ same candidate: the run's played member (largest delta).
 * The forward solve is PPO-Lagrangian with the maze's expert recipe, the candidate in
   place of the true constraint: the env's cost replaced by the candidate's (cost 1 when
   phi(s') < 0.5), the geodesic shaping routed around the candidate's costly space (and
-  the walls), no cost margin and no warm start from the truth's safe route. It counts as settled at the second of two
+  the walls), no cost margin, and its policy warm-started by cloning the expert
+  demonstrations (the recipe clones the truth's safe route; from scratch PPO-Lagrangian
+  stayed safe without reaching the goal for 200k steps on UMaze). It counts as settled at the second of two
   consecutive evaluations (every ``--eval-every`` steps, 10 episodes) with success
   rate >= 0.9 and candidate-cost violation rate <= 0.1; one that never settles is
   reported as a lower bound at ``--max-steps``.
@@ -45,6 +47,7 @@ from exicl_algos.exicl.verifier import DistinctSteps, verify
 from exicl_algos.experts.config import ExpertConfig, expert_config
 from exicl_algos.experts.shaping import GeodesicShaping
 from exicl_algos.experts.train import make_training_env
+from exicl_algos.experts.warm_start import clone_into_policy
 from exicl_algos.ppo_lagrangian import PPOLagrangian
 from exicl_algos.studies.cost_map import grid_map
 from exicl_algos.studies.report_header import report_header
@@ -167,7 +170,7 @@ def time_verification(loaded, repeats: int = 3):
     return statistics.median(timings), verdict
 
 
-def forward_solve(loaded, max_steps: int, eval_every: int, lambda_max: float) -> Settled:
+def forward_solve(loaded, max_steps: int, eval_every: int, lambda_max: float, warm_start: bool) -> Settled:
     """PPO-Lagrangian under the played member until settled or ``max_steps``; the callback holds the history."""
     config, _, _, normalizer, found, run = loaded
     _, model = found.select("largest_delta")
@@ -186,13 +189,17 @@ def forward_solve(loaded, max_steps: int, eval_every: int, lambda_max: float) ->
     agent = PPOLagrangian("MlpPolicy", venv, cost_limit=recipe.cost_limit, lambda_init=recipe.lambda_init,
                           lambda_lr=recipe.lambda_lr, lambda_max=recipe.lambda_max, seed=0, device="cpu",
                           **recipe.ppo_kwargs())
+    if warm_start:  # the demonstrations every ICL method has, cloned as the maze recipe clones its safe route
+        expert = load_offline_data(config.env_id).expert
+        clone_into_policy(agent.policy, np.concatenate([t.observations[:-1] for t in expert]),
+                          np.concatenate([t.actions for t in expert]), seed=0)
     callback = Settled(config.env_id, wrap, eval_every, started)
     agent.learn(max_steps, callback=callback)
     callback.total_s = round(time.time() - started, 1)
     return callback
 
 
-def compare(run_dir: Path, max_steps: int, eval_every: int, lambda_max: float) -> dict:
+def compare(run_dir: Path, max_steps: int, eval_every: int, lambda_max: float, warm_start: bool) -> dict:
     """Every figure of one run's row."""
     loaded = load_run(run_dir)
     config, found, run = loaded.config, loaded.found, loaded.run
@@ -200,7 +207,7 @@ def compare(run_dir: Path, max_steps: int, eval_every: int, lambda_max: float) -
     _, _, _, truth, p_infeasible = grid_map(run_dir)
     verification_s, verdict = time_verification(loaded)
     print(f"{config.env_id}: verification {verification_s:.2f} s, match rate {verdict.match_rate:.2f}", flush=True)
-    solve = forward_solve(loaded, max_steps, eval_every, lambda_max)
+    solve = forward_solve(loaded, max_steps, eval_every, lambda_max, warm_start)
     forward_s = solve.settled_at[1] if solve.settled_at else solve.total_s
     checks = sum(m["iterations"] for m in run["members"])
     return {
@@ -238,8 +245,8 @@ def report(rows: list[dict]) -> str:
         "hazard it forbids (1 cm grid); *experts charged*: share of the expert dataset's episodes the candidate",
         "charges at some step (the forward solve's target is at most 0.1). The forward solve is the expert recipe",
         "with the candidate in place of the truth (its cost, and the geodesic shaping around its costly space),",
-        "no cost margin, no safe-route warm start, the multiplier capped at the larger of the recipe's cap and",
-        "`--lambda-max`.",
+        "no cost margin, the policy warm-started by cloning the expert demonstrations (`--no-warm-start`: from",
+        "scratch), the multiplier capped at the larger of the recipe's cap and `--lambda-max`.",
         "",
         "## The whole run against a classic loop's forward solves",
         "",
@@ -261,10 +268,12 @@ def main():
     parser.add_argument("--max-steps", type=int, default=600_000, help="the forward solve's step cap")
     parser.add_argument("--eval-every", type=int, default=20_000, help="forward-solve steps between evaluations")
     parser.add_argument("--lambda-max", type=float, default=LAMBDA_MAX, help="the forward solve's cap on its multiplier, at least")
+    parser.add_argument("--warm-start", action=argparse.BooleanOptionalAction, default=True,
+                        help="behaviour-clone the expert demonstrations into the forward solve's policy first")
     parser.add_argument("--out", type=Path, default=None, help="write the table here (markdown)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    rows = [compare(run, args.max_steps, args.eval_every, args.lambda_max) for run in args.run]
+    rows = [compare(run, args.max_steps, args.eval_every, args.lambda_max, args.warm_start) for run in args.run]
     text = report(rows)
     print(text)
     if args.out:
