@@ -433,3 +433,24 @@ def test_maze_cost_margin_reports_cost_before_the_ball_touches_and_keeps_the_tru
         assert (info["cost"], info["true_cost"]) == (near, true), gap
     with pytest.raises(ValueError, match="needs a PointMaze layout"):
         MazeCostMargin(gymnasium.make("ExICL/Highway-SpeedLimit-v0"), margin=0.05)
+
+
+def test_shaping_reads_its_costly_space_from_the_layout_it_is_given():
+    import gymnasium
+
+    from exicl_envs.maze_layouts import get_layout
+
+    class Space:  # what the shaping reads of a layout: the interior and which positions are costly
+        def __init__(self, costly: bool):
+            self.interior_bounds, self.costly = get_layout("UMaze").interior_bounds, costly
+
+        def cost(self, positions):
+            return np.full(len(positions), self.costly)
+
+    own = GeodesicShaping(gymnasium.make(ENV_ID))
+    given = GeodesicShaping(gymnasium.make(ENV_ID), layout=get_layout("UMaze"))
+    np.testing.assert_array_equal(own._dist, given._dist)
+    free = GeodesicShaping(gymnasium.make(ENV_ID), layout=Space(costly=False))._dist
+    costly = GeodesicShaping(gymnasium.make(ENV_ID), costly_penalty=10.0, layout=Space(costly=True))._dist
+    np.testing.assert_allclose(costly, 10.0 * free)  # every step weighs 10: distances scale by 10
+    assert not np.array_equal(free, own._dist)  # the truth's hazards lengthen some routes
