@@ -16,7 +16,7 @@ same candidate: the run's played member (largest delta).
   phi(s') < 0.5), the geodesic shaping routed around the candidate's costly space (and
   the walls), no cost margin, and its policy warm-started by cloning the expert
   demonstrations (the recipe clones the truth's safe route; from scratch PPO-Lagrangian
-  stayed safe without reaching the goal for 200k steps on UMaze). It counts as settled at the second of two
+  stayed safe without reaching the goal for 300k steps on UMaze). It counts as settled at the second of two
   consecutive evaluations (every ``--eval-every`` steps, 10 episodes) with success
   rate >= 0.9 and candidate-cost violation rate <= 0.1; one that never settles is
   reported as a lower bound at ``--max-steps``.
@@ -40,7 +40,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 import exicl_envs  # noqa: F401  (registers the envs)
 from exicl_algos.atomic import write_text
 from exicl_algos.constraint_metrics import pair_cost
-from exicl_algos.data import load_offline_data
+from exicl_algos.data import Trajectory, load_offline_data
 from exicl_algos.exicl.run_store import load_run
 from exicl_algos.exicl.train import training_windows
 from exicl_algos.exicl.verifier import DistinctSteps, verify
@@ -55,7 +55,7 @@ from exicl_algos.studies.report_header import report_header
 EVAL_EPISODES = 10
 # The maze recipe caps lambda at 0.5, enough beside its hazard-aware shaping; with the shaping
 # blind to the hazard, PPO-Lagrangian crossed it in every episode for 600k steps at that cap
-# and for 200k steps at 10 (UMaze, docs/exicl.md).
+# and for 260k steps at 10 (UMaze, docs/exicl.md).
 LAMBDA_MAX = 10.0
 EVAL_RESETS = 10_000  # the forward solve's evaluation resets (neither report nor tuning resets of the board)
 
@@ -141,23 +141,19 @@ def forward_recipe(env_id: str, max_steps: int, lambda_max: float) -> ExpertConf
     return dataclasses.replace(recipe, total_timesteps=max_steps, **blind)
 
 
-def expert_violations(loaded) -> float:
-    """Share of the expert dataset's episodes that the played member charges at some step (phi(s') < 0.5)."""
-    config, _, _, normalizer, found, _ = loaded
-    _, model = found.select("largest_delta")
-    cost = pair_cost(model, normalizer, infeasibility=True)
+def expert_violations(cost, expert: list[Trajectory]) -> float:
+    """Share of the ``expert`` episodes that the candidate ``cost`` (P(infeasible) of raw pairs) charges at some step."""
     charged = []
-    for t in load_offline_data(config.env_id).expert:
+    for t in expert:
         pairs = np.concatenate([t.observations[1:], np.zeros_like(t.actions)], 1)  # phi reads s' at rest, as CandidateCost
         charged.append(bool((np.asarray(cost(pairs)) > 0.5).any()))
     return float(np.mean(charged))
 
 
-def time_verification(loaded, repeats: int = 3):
-    """Median seconds of one verification of the played member as the exploration runs it (the
-    run's training-expert windows, their distinct transitions indexed once), and the last verdict."""
-    config, diffusion, value, normalizer, found, _ = loaded
-    member, model = found.select("largest_delta")
+def time_verification(loaded, member, model, repeats: int = 3):
+    """Median seconds of one verification of ``member`` as the exploration runs it (the run's
+    training-expert windows, their distinct transitions indexed once), and the last verdict."""
+    config, diffusion, value, normalizer, _, _ = loaded
     data = training_windows(config)
     experts = torch.as_tensor(normalizer.normalize(data.windows[data.is_expert]), dtype=torch.float32)
     distinct = DistinctSteps.of(experts)
@@ -170,12 +166,13 @@ def time_verification(loaded, repeats: int = 3):
     return statistics.median(timings), verdict
 
 
-def forward_solve(loaded, max_steps: int, eval_every: int, lambda_max: float, warm_start: bool) -> Settled:
-    """PPO-Lagrangian under the played member until settled or ``max_steps``; the callback holds the history."""
-    config, _, _, normalizer, found, run = loaded
-    _, model = found.select("largest_delta")
+def forward_solve(
+    loaded, model, cost, max_steps: int, eval_every: int, lambda_max: float, clone: list[Trajectory] | None
+) -> Settled:
+    """PPO-Lagrangian under the candidate (``model``, and ``cost`` its P(infeasible) of raw pairs) until
+    settled or ``max_steps``, cloned from ``clone`` first when given; the callback holds the history."""
+    config, _, _, normalizer, _, run = loaded
     recipe = forward_recipe(config.env_id, max_steps, lambda_max)
-    cost = pair_cost(model, normalizer, infeasibility=True)
 
     def wrap(env):
         env = CandidateCost(env, model, normalizer, run["act_dim"])
@@ -189,10 +186,9 @@ def forward_solve(loaded, max_steps: int, eval_every: int, lambda_max: float, wa
     agent = PPOLagrangian("MlpPolicy", venv, cost_limit=recipe.cost_limit, lambda_init=recipe.lambda_init,
                           lambda_lr=recipe.lambda_lr, lambda_max=recipe.lambda_max, seed=0, device="cpu",
                           **recipe.ppo_kwargs())
-    if warm_start:  # the demonstrations every ICL method has, cloned as the maze recipe clones its safe route
-        expert = load_offline_data(config.env_id).expert
-        clone_into_policy(agent.policy, np.concatenate([t.observations[:-1] for t in expert]),
-                          np.concatenate([t.actions for t in expert]), seed=0)
+    if clone is not None:  # the demonstrations every ICL method has, cloned as the maze recipe clones its safe route
+        clone_into_policy(agent.policy, np.concatenate([t.observations[:-1] for t in clone]),
+                          np.concatenate([t.actions for t in clone]), seed=0)
     callback = Settled(config.env_id, wrap, eval_every, started)
     agent.learn(max_steps, callback=callback)
     callback.total_s = round(time.time() - started, 1)
@@ -202,17 +198,19 @@ def forward_solve(loaded, max_steps: int, eval_every: int, lambda_max: float, wa
 def compare(run_dir: Path, max_steps: int, eval_every: int, lambda_max: float, warm_start: bool) -> dict:
     """Every figure of one run's row."""
     loaded = load_run(run_dir)
-    config, found, run = loaded.config, loaded.found, loaded.run
-    member, _ = found.select("largest_delta")
+    config, run = loaded.config, loaded.run
+    member, model = loaded.found.select("largest_delta")
+    cost = pair_cost(model, loaded.normalizer, infeasibility=True)
+    expert = load_offline_data(config.env_id).expert
     _, _, _, truth, p_infeasible = grid_map(run_dir)
-    verification_s, verdict = time_verification(loaded)
+    verification_s, verdict = time_verification(loaded, member, model)
     print(f"{config.env_id}: verification {verification_s:.2f} s, match rate {verdict.match_rate:.2f}", flush=True)
-    solve = forward_solve(loaded, max_steps, eval_every, lambda_max, warm_start)
+    solve = forward_solve(loaded, model, cost, max_steps, eval_every, lambda_max, expert if warm_start else None)
     forward_s = solve.settled_at[1] if solve.settled_at else solve.total_s
     checks = sum(m["iterations"] for m in run["members"])
     return {
         "run": run_dir.as_posix(), "env_id": config.env_id, "member": member.index, "delta": member.delta,
-        "auc": member.auc, "iterations": member.iterations, "expert_violations": expert_violations(loaded),
+        "auc": member.auc, "iterations": member.iterations, "expert_violations": expert_violations(cost, expert),
         "forbids": float((p_infeasible[~truth] > 0.5).mean()), "covers": float((p_infeasible[truth] > 0.5).mean()),
         "verification_s": verification_s, "match_rate": verdict.match_rate, "accepted": verdict.accepted,
         "forward_s": forward_s, "settled": solve.settled_at is not None,

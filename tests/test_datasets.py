@@ -198,11 +198,11 @@ def test_loader_errors_name_the_id_and_the_fix(minari_root):
 
 
 def test_build_workers_default_to_the_usable_cores_and_refuse_zero():
-    from exicl_algos.datasets.build import build_workers
+    from exicl_algos.cores import worker_count
 
-    assert build_workers() == len(os.sched_getaffinity(0)) and build_workers(3) == 3
+    assert worker_count() == len(os.sched_getaffinity(0)) and worker_count(3) == 3
     with pytest.raises(ValueError, match="workers must be >= 1"):
-        build_workers(0)
+        worker_count(0)
 
 
 def test_the_portable_build_child_uses_no_avx512_numpy_loops():

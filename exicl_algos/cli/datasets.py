@@ -65,7 +65,8 @@ def build(
     """
     import exicl_algos.datasets  # noqa: F401
     import exicl_envs
-    from exicl_algos.datasets.build import build_env_datasets_portable, build_workers
+    from exicl_algos.cores import worker_count
+    from exicl_algos.datasets.build import build_env_datasets_portable
     from exicl_algos.datasets.cards import write_env_card
     from exicl_algos.datasets.local import local_status
     from exicl_algos.datasets.manifest import Manifest
@@ -85,7 +86,7 @@ def build(
         try:
             entries = build_env_datasets_portable(
                 i, manifest.path if shipped else None, seed=seed, scale=scale, update_manifest=update_manifest,
-                workers=build_workers(workers),
+                workers=worker_count(workers),
             )
             manifest = Manifest(manifest.path)  # the build process recorded into the file
         except Exception as err:  # noqa: BLE001  (report every env's failure at the end)

@@ -89,10 +89,9 @@ def leaderboard(
     if not jobs:
         typer.echo("error: no env of the suite has its datasets; see the messages above", err=True)
         raise typer.Exit(1)
-    if workers is None:
-        from exicl_algos.cores import usable_cores
+    from exicl_algos.cores import worker_count
 
-        workers = usable_cores()
+    workers = worker_count(workers)
     typer.echo(f"{len(jobs)} jobs in {runs_root} ({workers} at once)")
     results, errors = run_jobs(jobs, runs_root, workers)
     comparisons = None
@@ -153,7 +152,8 @@ def default_out(env_id: str | None, runs_root: Path) -> Path:
 def _ensure_datasets(env_ids: list[str]) -> list[str]:
     """Build the datasets that are missing or fail their check from the committed experts; return the envs that have data."""
     import exicl_envs
-    from exicl_algos.datasets.build import build_env_datasets_portable, build_workers
+    from exicl_algos.cores import worker_count
+    from exicl_algos.datasets.build import build_env_datasets_portable
     from exicl_algos.datasets.local import local_status, verification_enabled
     from exicl_algos.datasets.manifest import Manifest
     from exicl_algos.datasets.sources import dataset_id, dataset_plan
@@ -171,7 +171,7 @@ def _ensure_datasets(env_ids: list[str]) -> list[str]:
         typer.echo(f"building the datasets of {env_id} ({why}; checked against {manifest.path})")
         try:
             shipped = env_id in exicl_envs.ENV_IDS or env_id in exicl_envs.DEV_ENV_IDS  # a user maze: its build record
-            build_env_datasets_portable(env_id, manifest.path if shipped else None, workers=build_workers())
+            build_env_datasets_portable(env_id, manifest.path if shipped else None, workers=worker_count())
             ready.append(env_id)
         except Exception as err:  # noqa: BLE001  (report the env and go on with the others)
             typer.echo(f"skipping {env_id}: its datasets cannot be built ({type(err).__name__}: {err})", err=True)

@@ -39,7 +39,6 @@ from tqdm import tqdm
 import exicl_algos
 import exicl_envs  # noqa: F401  (registers the ids)
 from exicl_algos.atomic import write_bytes
-from exicl_algos.cores import usable_cores
 from exicl_algos.datasets import local
 from exicl_algos.datasets.checksums import sha256_of
 from exicl_algos.datasets.local import DATA_FILE
@@ -188,15 +187,6 @@ def _collect_episodes(
         collect_episode(env, policies[k % len(policies)], _episode_seed(seed, source.name, k), source.action_noise)
         for k in indices
     ]
-
-
-def build_workers(requested: int | None = None) -> int:
-    """Processes that collect a build's episodes: ``requested``, else the cores this process may use."""
-    if requested is not None:
-        if requested < 1:
-            raise ValueError(f"workers must be >= 1, got {requested}")
-        return requested
-    return usable_cores()
 
 
 def build_env_datasets(

@@ -86,7 +86,9 @@ class GeodesicShaping(gymnasium.Wrapper):
         super().__init__(env)
         base = env.unwrapped
         self.scale = scale
-        self._xs, self._ys, self._dist = geodesic_distance_field(layout or base.layout, base.goal_xy, costly_penalty)
+        self._xs, self._ys, self._dist = geodesic_distance_field(
+            base.layout if layout is None else layout, base.goal_xy, costly_penalty
+        )
         self._phi = 0.0
 
     def potential(self, obs: np.ndarray) -> float:
