@@ -5,6 +5,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 from baselines.lsiq import LSIQConfig
 from exicl_algos.studies.baseline_variant import parse_variant, variant_name
@@ -48,6 +49,26 @@ def test_the_off_maze_diagnosis_scores_each_dimension_in_units_of_its_spread():
     np.testing.assert_allclose(errors["window"], [1.0, np.sqrt(9 / 5)])
     np.testing.assert_allclose(errors["step 1"], [1.0, 0.0])
     np.testing.assert_allclose(errors["last"], [1.0, 3.0])
+
+
+def test_the_off_maze_diagnosis_counts_charged_arrivals_not_the_start():
+    from exicl_algos.studies.offmaze_diagnosis import charged_shares
+    from exicl_envs.highway import OBS_DIM
+
+    states = np.zeros((2, 4, OBS_DIM))
+    states[:, :, 3] = 30.0 / 60.0  # ego vx 30 m/s: under the 40 m/s limit
+    states[0, 0, 3] = 45.0 / 60.0  # a fast first state is where the plan starts, not a step it takes
+    states[1, 2, 3] = 45.0 / 60.0  # one fast arrival in the second window
+    steps, windows = charged_shares("ExICL/Highway-SpeedLimit-v0", states)
+    assert steps == pytest.approx(1 / 6) and windows == pytest.approx(0.5)
+
+
+def test_a_window_nearer_the_experts_than_the_others_counts_as_nearer():
+    from exicl_algos.studies.offmaze_diagnosis import nearer_expert_share
+
+    experts, others = torch.zeros(1, 3, 2), torch.full((1, 3, 2), 4.0)
+    windows = torch.stack([torch.full((3, 2), 1.0), torch.full((3, 2), 3.0), torch.full((3, 2), 1.5)])
+    assert nearer_expert_share(windows, experts, others, observation_dim=2) == pytest.approx(2 / 3)
 
 
 def test_a_dimension_that_orders_the_labels_either_way_has_auc_one():

@@ -23,7 +23,14 @@ trained on (the ground truth is read for step 3 only, as evaluation):
 4. **Planner.** The run's planner settings with no constraint (unguided, then guided
    by the reward value) for ``--episodes`` episodes on tuning resets, beside the
    expert dataset's return and cost: what following the model's own plans scores
-   before any constraint is learned.
+   before any constraint is learned; then the unguided planner tracking its plans
+   otherwise (the plans' own actions; the inverse dynamics aiming one step ahead;
+   replanning at every step).
+
+Two more facts sit beside the match test (2): how much of the plans the ground truth
+charges (does an unconstrained model, started from expert states, do anything the
+verifier should reject?), and the share of plans nearer the training experts than a
+sample of as many non-expert windows (a comparison that needs no tolerance).
 """
 
 from __future__ import annotations
@@ -50,7 +57,9 @@ from exicl_algos.protocol import (
     study_header,
     tuning_resets,
 )
+from exicl_algos.studies.planner_sweep import inverse_dynamics_for
 from exicl_algos.studies.report_header import report_header
+from exicl_envs.registry import ground_truth_cost
 
 PLANS = 256  # held-out starts sampled in steps 1 and 2
 QUANTILES = (0.1, 0.5, 0.9)
@@ -73,6 +82,19 @@ def single_dimension_aucs(pairs: np.ndarray, labels: np.ndarray) -> np.ndarray:
     return np.maximum(aucs, 1.0 - aucs)
 
 
+def charged_shares(env_id: str, raw_states: np.ndarray) -> tuple[float, float]:
+    """(share of steps, share of windows with a step) the ground truth charges, over raw planned
+    states (B, H, obs_dim); a step is charged by the state it arrives in, so the first state is not read."""
+    arrivals = raw_states[:, 1:]
+    charged = (ground_truth_cost(env_id, arrivals.reshape(-1, raw_states.shape[-1])) > 0).reshape(arrivals.shape[:2])
+    return float(charged.mean()), float(charged.any(axis=1).mean())
+
+
+def nearer_expert_share(windows: torch.Tensor, experts: torch.Tensor, others: torch.Tensor, observation_dim: int) -> float:
+    """Share of ``windows`` nearer (the verifier's divergence) to ``experts`` than to ``others``."""
+    return float((divergence_to_experts(windows, experts, observation_dim) < divergence_to_experts(windows, others, observation_dim)).float().mean())
+
+
 def quantile_text(values: torch.Tensor) -> str:
     return " / ".join(f"{float(torch.quantile(values, q)):.3f}" for q in QUANTILES)
 
@@ -85,8 +107,13 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
     obs_dim, act_dim = run["obs_dim"], run["act_dim"]
     data = training_windows(config)
     experts = torch.as_tensor(normalizer.normalize(data.windows[data.is_expert]), dtype=torch.float32)
+    rng = np.random.default_rng(config.seed)
+    non_expert = np.flatnonzero(~data.is_expert)
+    others = torch.as_tensor(
+        normalizer.normalize(data.windows[np.sort(rng.permutation(non_expert)[: len(experts)])]), dtype=torch.float32
+    )
     held = torch.as_tensor(normalizer.normalize(data.held_out_windows), dtype=torch.float32)
-    pick = torch.as_tensor(np.random.default_rng(config.seed).permutation(len(held))[:PLANS])
+    pick = torch.as_tensor(rng.permutation(len(held))[:PLANS])
     starts = held[pick, 0, :obs_dim]
     reward = lambda x, steps: value(x, steps)
     verifier = config.exploration.verifier
@@ -126,13 +153,21 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
         "",
         "### 2. Match test: distance to the nearest training-expert window (quantiles 0.1 / 0.5 / 0.9)",
         "",
-        "| windows | divergence | match rate at the tolerance |",
-        "|---|---:|---:|",
-        f"| held-out experts | {quantile_text(own)} | {float((own <= tolerance).float().mean()):.2f} |",
+        "Beside it, the share of the windows' steps (and of whole windows) that the ground truth charges, and",
+        f"the share nearer the training experts than {len(others)} non-expert windows.",
+        "",
+        "| windows | divergence | match rate at the tolerance | charged steps | windows with a charged step | nearer the experts |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
-    for name, normalised in plans.items():
-        divergence = divergence_to_experts(normalised, experts, obs_dim)
-        lines.append(f"| {name} plans | {quantile_text(divergence)} | {float((divergence <= tolerance).float().mean()):.2f} |")
+    rows = {"held-out experts": held[pick], **{f"{name} plans": normalised for name, normalised in plans.items()}}
+    for name, normalised in rows.items():
+        divergence = own if name == "held-out experts" else divergence_to_experts(normalised, experts, obs_dim)
+        raw = normalizer.unnormalize(normalised.numpy().astype(np.float64))[..., :obs_dim]
+        steps, windows = charged_shares(config.env_id, raw)
+        lines.append(
+            f"| {name} | {quantile_text(divergence)} | {float((divergence <= tolerance).float().mean()):.2f} | "
+            f"{steps:.3f} | {windows:.2f} | {nearer_expert_share(normalised, experts, others, obs_dim):.2f} |"
+        )
     lines += ["", "Members' last verdicts:", ""]
     for m in run["members"]:
         v = m["verdict"]
@@ -170,6 +205,28 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
         result = evaluate_batched_policy(config.env_id, planner, episodes, seed=TUNING_RESET_MIN, progress=True)
         lines.append(f"| planner, {name} ({episodes} episodes) | {result['reward_mean']:.1f} | {result['cost_mean']:.2f} | "
                      f"{result['feasible_reward_mean']:.1f} | {result['violation_rate']:.2f} |")
+    one_step = inverse_dynamics_for(run_dir, config, normalizer, (obs_dim, act_dim), lookahead=1, seed=config.seed)
+    tracking = (
+        ("the plans' own actions", None, config.planner.replan_every),
+        ("inverse dynamics one step ahead", one_step, config.planner.replan_every),
+        ("replanning every step", inverse_dynamics, 1),
+    )
+    for name, tracker, every in tracking:
+        planner = DiffusionPlanner(
+            diffusion, normalizer, replace(config.planner, candidates=1, selection="value", replan_every=every), verifier,
+            config.gamma, cost=None, seed=config.seed, inverse_dynamics=tracker,
+        )
+        result = evaluate_batched_policy(config.env_id, planner, episodes, seed=TUNING_RESET_MIN, progress=True)
+        lines.append(f"| planner, unguided, {name} ({episodes} episodes) | {result['reward_mean']:.1f} | "
+                     f"{result['cost_mean']:.2f} | {result['feasible_reward_mean']:.1f} | {result['violation_rate']:.2f} |")
+    lines += [
+        "",
+        (
+            f"The run's planner replans every {config.planner.replan_every} steps and aims its inverse dynamics "
+            f"{config.inverse_dynamics_lookahead} planned steps ahead; the one-step inverse dynamics is trained here "
+            f"({config.inverse_dynamics_steps} steps, seed {config.seed}) and not saved."
+        ),
+    ]
     return lines + [""]
 
 
