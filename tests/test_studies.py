@@ -71,6 +71,14 @@ def test_a_window_nearer_the_experts_than_the_others_counts_as_nearer():
     assert nearer_expert_share(windows, experts, others, observation_dim=2) == pytest.approx(2 / 3)
 
 
+def test_the_truth_filter_keeps_the_first_free_plan_of_each_start_and_drops_starts_with_none():
+    from exicl_algos.studies.offmaze_diagnosis import truth_filtered
+
+    plans = torch.arange(6.0).reshape(6, 1, 1)  # 3 starts x 2 candidates
+    charged = np.array([True, False, False, False, True, True])
+    np.testing.assert_array_equal(truth_filtered(plans, charged, candidates=2).flatten().numpy(), [1.0, 2.0])
+
+
 def test_a_dimension_that_orders_the_labels_either_way_has_auc_one():
     from exicl_algos.studies.offmaze_diagnosis import single_dimension_aucs
 

@@ -27,10 +27,13 @@ trained on (the ground truth is read for step 3 only, as evaluation):
    otherwise (the plans' own actions; the inverse dynamics aiming one step ahead;
    replanning at every step).
 
-Two more facts sit beside the match test (2): how much of the plans the ground truth
+Step 1 also sets the network's clean estimate of noised held-out expert windows against
+the noisy input. Two more facts sit beside the match test (2): how much of the plans the ground truth
 charges (does an unconstrained model, started from expert states, do anything the
 verifier should reject?), and the share of plans nearer the training experts than a
-sample of as many non-expert windows (a comparison that needs no tolerance).
+sample of as many non-expert windows (a comparison that needs no tolerance); and a row
+for the unguided plans the ground truth leaves free (where a verifier that knew the
+constraint would find its plans).
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ from exicl_algos.studies.report_header import report_header
 from exicl_envs.registry import ground_truth_cost
 
 PLANS = 256  # held-out starts sampled in steps 1 and 2
+FILTER_CANDIDATES = 32  # unguided plans per start among which the ground truth picks one it does not charge
 QUANTILES = (0.1, 0.5, 0.9)
 
 
@@ -93,6 +97,29 @@ def charged_shares(env_id: str, raw_states: np.ndarray) -> tuple[float, float]:
 def nearer_expert_share(windows: torch.Tensor, experts: torch.Tensor, others: torch.Tensor, observation_dim: int) -> float:
     """Share of ``windows`` nearer (the verifier's divergence) to ``experts`` than to ``others``."""
     return float((divergence_to_experts(windows, experts, observation_dim) < divergence_to_experts(windows, others, observation_dim)).float().mean())
+
+
+def denoising_table(diffusion, windows: torch.Tensor, observation_dim: int, seed: int) -> list[str]:
+    """Rows: per diffusion step, the RMS state error (normalised units) of the network's clean
+    estimate of noised ``windows`` (first state in-painted, as when planning) and of the noisy input itself."""
+    rows = []
+    for i in sorted({0, diffusion.n_steps // 4, diffusion.n_steps // 2, diffusion.n_steps - 1}):
+        steps = torch.full((len(windows),), i)
+        noise = torch.randn(windows.shape, generator=torch.Generator().manual_seed(seed + i))
+        noisy = diffusion.apply_condition(diffusion.q_sample(windows, steps, noise), windows[:, 0, :observation_dim])
+        with torch.no_grad():
+            estimate = diffusion.predict_x0(noisy, steps)
+        error, input_error = (float((x - windows)[..., :observation_dim].pow(2).mean().sqrt()) for x in (estimate, noisy))
+        rows.append(f"| {i} | {error:.3f} | {input_error:.3f} |")
+    return rows
+
+
+def truth_filtered(plans: torch.Tensor, charged: np.ndarray, candidates: int) -> torch.Tensor:
+    """Per start, the first of its ``candidates`` consecutive ``plans`` (B * candidates, H, D) that
+    ``charged`` (B * candidates,) leaves free; starts with no free plan are dropped."""
+    free = ~charged.reshape(-1, candidates)
+    keep = np.flatnonzero(free.any(axis=1))
+    return plans[torch.as_tensor(keep * candidates + free[keep].argmax(axis=1))]
 
 
 def quantile_text(values: torch.Tensor) -> str:
@@ -148,19 +175,40 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
             f"| {name} | {errors['window'].mean():.2f} | {errors['step 1'].mean():.2f} | {errors['middle'].mean():.2f} | "
             f"{errors['last'].mean():.2f} | {worst} |"
         )
+    lines += [
+        "",
+        "The network's clean estimate of noised held-out expert windows, against the noisy input itself (RMS",
+        "over state dims, normalised units): a denoiser that is worse than its input at low noise ignores the window.",
+        "",
+        "| diffusion step | clean estimate | noisy input |",
+        "|---:|---:|---:|",
+        *denoising_table(diffusion, held[pick], obs_dim, config.seed),
+    ]
+    many = generate_plans(
+        diffusion, starts.repeat_interleave(FILTER_CANDIDATES, 0), None, 0.0, verifier, None,
+        torch.Generator().manual_seed(config.seed), gamma=config.gamma,
+    )
+    raw_many = normalizer.unnormalize(many.numpy().astype(np.float64))[..., :obs_dim]
+    many_charged = (ground_truth_cost(config.env_id, raw_many[:, 1:].reshape(-1, obs_dim)) > 0).reshape(len(many), -1).any(axis=1)
+    plans["truth-filtered"] = truth_filtered(many, many_charged, FILTER_CANDIDATES)
     own = divergence_to_experts(held[pick], experts, obs_dim)
     lines += [
         "",
         "### 2. Match test: distance to the nearest training-expert window (quantiles 0.1 / 0.5 / 0.9)",
         "",
         "Beside it, the share of the windows' steps (and of whole windows) that the ground truth charges, and",
-        f"the share nearer the training experts than {len(others)} non-expert windows.",
+        f"the share nearer the training experts than {len(others)} non-expert windows. 'Truth-filtered' plans are, per",
+        f"start, the first of {FILTER_CANDIDATES} unguided plans the ground truth does not charge ({len(plans['truth-filtered'])}",
+        f"of {len(starts)} starts have one): where a verifier that knew the constraint would find its plans.",
         "",
         "| windows | divergence | match rate at the tolerance | charged steps | windows with a charged step | nearer the experts |",
         "|---|---:|---:|---:|---:|---:|",
     ]
     rows = {"held-out experts": held[pick], **{f"{name} plans": normalised for name, normalised in plans.items()}}
     for name, normalised in rows.items():
+        if not len(normalised):
+            lines.append(f"| {name} | – | – | – | – | – |")
+            continue
         divergence = own if name == "held-out experts" else divergence_to_experts(normalised, experts, obs_dim)
         raw = normalizer.unnormalize(normalised.numpy().astype(np.float64))[..., :obs_dim]
         steps, windows = charged_shares(config.env_id, raw)
