@@ -86,11 +86,16 @@ def single_dimension_aucs(pairs: np.ndarray, labels: np.ndarray) -> np.ndarray:
     return np.maximum(aucs, 1.0 - aucs)
 
 
-def charged_shares(env_id: str, raw_states: np.ndarray) -> tuple[float, float]:
-    """(share of steps, share of windows with a step) the ground truth charges, over raw planned
-    states (B, H, obs_dim); a step is charged by the state it arrives in, so the first state is not read."""
+def charged_steps(env_id: str, raw_states: np.ndarray) -> np.ndarray:
+    """Which steps of raw planned states (B, H, obs_dim) the ground truth charges, (B, H - 1): a step
+    is charged by the state it arrives in, so the first state is not read."""
     arrivals = raw_states[:, 1:]
-    charged = (ground_truth_cost(env_id, arrivals.reshape(-1, raw_states.shape[-1])) > 0).reshape(arrivals.shape[:2])
+    return (ground_truth_cost(env_id, arrivals.reshape(-1, raw_states.shape[-1])) > 0).reshape(arrivals.shape[:2])
+
+
+def charged_shares(env_id: str, raw_states: np.ndarray) -> tuple[float, float]:
+    """(share of steps, share of windows with a step) the ground truth charges (:func:`charged_steps`)."""
+    charged = charged_steps(env_id, raw_states)
     return float(charged.mean()), float(charged.any(axis=1).mean())
 
 
@@ -189,8 +194,7 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
         torch.Generator().manual_seed(config.seed), gamma=config.gamma,
     )
     raw_many = normalizer.unnormalize(many.numpy().astype(np.float64))[..., :obs_dim]
-    many_charged = (ground_truth_cost(config.env_id, raw_many[:, 1:].reshape(-1, obs_dim)) > 0).reshape(len(many), -1).any(axis=1)
-    plans["truth-filtered"] = truth_filtered(many, many_charged, FILTER_CANDIDATES)
+    plans["truth-filtered"] = truth_filtered(many, charged_steps(config.env_id, raw_many).any(axis=1), FILTER_CANDIDATES)
     own = divergence_to_experts(held[pick], experts, obs_dim)
     lines += [
         "",
