@@ -33,7 +33,7 @@ charges (does an unconstrained model, started from expert states, do anything th
 verifier should reject?), and the share of plans nearer the training experts than a
 sample of as many non-expert windows (a comparison that needs no tolerance); and a row
 for the unguided plans the ground truth leaves free (where a verifier that knew the
-constraint would find its plans).
+constraint would find its plans), and one for unguided plans from non-expert start states.
 """
 
 from __future__ import annotations
@@ -204,11 +204,16 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
         f"the share nearer the training experts than {len(others)} non-expert windows. 'Truth-filtered' plans are, per",
         f"start, the first of {FILTER_CANDIDATES} unguided plans the ground truth does not charge ({len(plans['truth-filtered'])}",
         f"of {len(starts)} starts have one): where a verifier that knew the constraint would find its plans.",
+        f"The last row plans from the first states of {PLANS} of those non-expert windows: states the verifier never plans from.",
         "",
         "| windows | divergence | match rate at the tolerance | charged steps | windows with a charged step | nearer the experts |",
         "|---|---:|---:|---:|---:|---:|",
     ]
     rows = {"held-out experts": held[pick], **{f"{name} plans": normalised for name, normalised in plans.items()}}
+    other_starts = others[torch.as_tensor(rng.permutation(len(others))[:PLANS]), 0, :obs_dim]
+    rows["unguided plans from non-expert starts"] = generate_plans(
+        diffusion, other_starts, None, 0.0, verifier, None, torch.Generator().manual_seed(config.seed), gamma=config.gamma
+    )
     for name, normalised in rows.items():
         if not len(normalised):
             lines.append(f"| {name} | – | – | – | – | – |")
