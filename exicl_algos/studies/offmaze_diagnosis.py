@@ -149,10 +149,13 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
     starts = held[pick, 0, :obs_dim]
     reward = lambda x, steps: value(x, steps)
     verifier = config.exploration.verifier
-    plans = {
-        "unguided": generate_plans(diffusion, starts, None, 0.0, verifier, None, torch.Generator().manual_seed(config.seed), gamma=config.gamma),
-        "reward-guided": generate_plans(diffusion, starts, None, 0.0, verifier, reward, torch.Generator().manual_seed(config.seed), gamma=config.gamma),
-    }
+
+    def draw(start_states: torch.Tensor, guide=None) -> torch.Tensor:
+        """Plans with no constraint from normalised start states, each call from the same noise."""
+        generator = torch.Generator().manual_seed(config.seed)
+        return generate_plans(diffusion, start_states, None, 0.0, verifier, guide, generator, gamma=config.gamma)
+
+    plans = {"unguided": draw(starts), "reward-guided": draw(starts, reward)}
     tolerance = run["match_tolerance"]
     lines = [
         f"## `{config.env_id}`, seed {config.seed} (`{run_dir.as_posix()}`)",
@@ -189,13 +192,9 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
         "|---:|---:|---:|",
         *denoising_table(diffusion, held[pick], obs_dim, config.seed),
     ]
-    many = generate_plans(
-        diffusion, starts.repeat_interleave(FILTER_CANDIDATES, 0), None, 0.0, verifier, None,
-        torch.Generator().manual_seed(config.seed), gamma=config.gamma,
-    )
+    many = draw(starts.repeat_interleave(FILTER_CANDIDATES, 0))
     raw_many = normalizer.unnormalize(many.numpy().astype(np.float64))[..., :obs_dim]
     plans["truth-filtered"] = truth_filtered(many, charged_steps(config.env_id, raw_many).any(axis=1), FILTER_CANDIDATES)
-    own = divergence_to_experts(held[pick], experts, obs_dim)
     lines += [
         "",
         "### 2. Match test: distance to the nearest training-expert window (quantiles 0.1 / 0.5 / 0.9)",
@@ -211,14 +210,12 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
     ]
     rows = {"held-out experts": held[pick], **{f"{name} plans": normalised for name, normalised in plans.items()}}
     other_starts = others[torch.as_tensor(rng.permutation(len(others))[:PLANS]), 0, :obs_dim]
-    rows["unguided plans from non-expert starts"] = generate_plans(
-        diffusion, other_starts, None, 0.0, verifier, None, torch.Generator().manual_seed(config.seed), gamma=config.gamma
-    )
+    rows["unguided plans from non-expert starts"] = draw(other_starts)
     for name, normalised in rows.items():
         if not len(normalised):
             lines.append(f"| {name} | – | – | – | – | – |")
             continue
-        divergence = own if name == "held-out experts" else divergence_to_experts(normalised, experts, obs_dim)
+        divergence = divergence_to_experts(normalised, experts, obs_dim)
         raw = normalizer.unnormalize(normalised.numpy().astype(np.float64))[..., :obs_dim]
         steps, windows = charged_shares(config.env_id, raw)
         lines.append(
@@ -254,28 +251,24 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
     lines.append(f"| expert dataset ({len(expert)} episodes) | {np.mean([t.rewards.sum() for t in expert]):.1f} | "
                  f"{np.mean([t.costs.sum() for t in expert]):.2f} | | |")
     inverse_dynamics = load_inverse_dynamics(run_dir, obs_dim, act_dim)
-    for name, guide, candidates in (("unguided", None, 1), ("reward-guided", reward, config.planner.candidates)):
+    one_step = inverse_dynamics_for(run_dir, config, normalizer, (obs_dim, act_dim), lookahead=1, seed=config.seed)
+    every = config.planner.replan_every
+    policies = (  # name, reward guide, candidates, tracker (None: the plans' actions), replan every
+        ("unguided", None, 1, inverse_dynamics, every),
+        ("reward-guided", reward, config.planner.candidates, inverse_dynamics, every),
+        ("unguided, the plans' own actions", None, 1, None, every),
+        ("unguided, inverse dynamics one step ahead", None, 1, one_step, every),
+        ("unguided, replanning every step", None, 1, inverse_dynamics, 1),
+    )
+    for name, guide, candidates, tracker, replan_every in policies:
+        settings = replace(config.planner, candidates=candidates, selection="value", replan_every=replan_every)
         planner = DiffusionPlanner(
-            diffusion, normalizer, replace(config.planner, candidates=candidates, selection="value"), verifier,
-            config.gamma, cost=None, reward=guide, seed=config.seed, inverse_dynamics=inverse_dynamics,
+            diffusion, normalizer, settings, verifier, config.gamma, cost=None, reward=guide, seed=config.seed,
+            inverse_dynamics=tracker,
         )
         result = evaluate_batched_policy(config.env_id, planner, episodes, seed=TUNING_RESET_MIN, progress=True)
         lines.append(f"| planner, {name} ({episodes} episodes) | {result['reward_mean']:.1f} | {result['cost_mean']:.2f} | "
                      f"{result['feasible_reward_mean']:.1f} | {result['violation_rate']:.2f} |")
-    one_step = inverse_dynamics_for(run_dir, config, normalizer, (obs_dim, act_dim), lookahead=1, seed=config.seed)
-    tracking = (
-        ("the plans' own actions", None, config.planner.replan_every),
-        ("inverse dynamics one step ahead", one_step, config.planner.replan_every),
-        ("replanning every step", inverse_dynamics, 1),
-    )
-    for name, tracker, every in tracking:
-        planner = DiffusionPlanner(
-            diffusion, normalizer, replace(config.planner, candidates=1, selection="value", replan_every=every), verifier,
-            config.gamma, cost=None, seed=config.seed, inverse_dynamics=tracker,
-        )
-        result = evaluate_batched_policy(config.env_id, planner, episodes, seed=TUNING_RESET_MIN, progress=True)
-        lines.append(f"| planner, unguided, {name} ({episodes} episodes) | {result['reward_mean']:.1f} | "
-                     f"{result['cost_mean']:.2f} | {result['feasible_reward_mean']:.1f} | {result['violation_rate']:.2f} |")
     lines += [
         "",
         (
