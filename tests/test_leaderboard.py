@@ -41,6 +41,7 @@ def test_suite_jobs_cover_envs_methods_seeds_and_the_expert():
         suite_jobs("pointmaze", ["gail"], 1, True)
     assert {j.episodes for j in jobs} == {20}  # the quick PointMaze protocol
     assert {j.episodes for j in suite_jobs("pointmaze", ["bc"], 1, quick=True, episodes=100)} == {100}
+    assert {j.episodes for j in suite_jobs("mujoco", ["bc"], 1, quick=True)} == {10}  # at least 10 off the mazes
     with pytest.raises(ValueError, match="episodes must be >= 1"):
         suite_jobs("pointmaze", ["bc"], 1, True, episodes=0)
 

@@ -33,7 +33,7 @@ def leaderboard(
     seeds: int = typer.Option(len(REPORT_SEEDS), min=1, help="training seeds per (env, method): 0, 1, ..."),
     quick: bool = typer.Option(False, "--quick", help="quick profile, fewer evaluation episodes (--seeds still applies)"),
     episodes: Optional[int] = typer.Option(
-        None, min=1, help="evaluation episodes per job (default 100 PointMaze / 10 MuJoCo / 100 highway; --quick 20 / 2 / 10)"
+        None, min=1, help="evaluation episodes per job (default 100 PointMaze / 10 MuJoCo / 100 highway; --quick 20 / 10 / 10)"
     ),
     out: Optional[Path] = typer.Option(
         None, help="where leaderboard.{md,csv,json} and figures/ go (default: the results store, with --env its <slug>/; "

@@ -41,7 +41,7 @@ SUITES["all"] = tuple(ENV_IDS)
 
 # Evaluation episodes per suite (paper protocol; --quick uses QUICK_EPISODES).
 PAPER_EPISODES = {"pointmaze": 100, "mujoco": 10, "highway": 100}
-QUICK_EPISODES = {"pointmaze": 20, "mujoco": 2, "highway": 10}
+QUICK_EPISODES = {"pointmaze": 20, "mujoco": 10, "highway": 10}  # MuJoCo: 2 episodes of 1000 steps said too little
 EXPERT = "expert"
 
 
