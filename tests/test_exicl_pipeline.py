@@ -405,7 +405,8 @@ def test_the_off_maze_diagnosis_runs_on_a_tuning_seed_and_refuses_a_report_seed(
     assert "Protocol: seeds 100; evaluation resets 5000-5001" in text
     rows = ("| unguided |", "| reward-guided |", "| held-out experts |", "| planner, unguided (2 episodes) |",
             "| planner, unguided, the plans' own actions (2 episodes) |", "| planner, unguided, replanning every step (2 episodes) |",
-            "| diffusion step | clean estimate | noisy input |", "| unguided plans from non-expert starts |")
+            "| diffusion step | clean estimate | noisy input |", "| unguided plans from non-expert starts |",
+            "| held-out experts, the network's clean estimate at the least noisy step |")
     for row in rows:
         assert row in text
     assert text.count("- member ") == 2  # each member's last verdict

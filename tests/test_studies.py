@@ -79,6 +79,20 @@ def test_the_truth_filter_keeps_the_first_free_plan_of_each_start_and_drops_star
     np.testing.assert_array_equal(truth_filtered(plans, charged, candidates=2).flatten().numpy(), [1.0, 2.0])
 
 
+def test_the_clean_estimate_is_handed_the_window_noised_with_its_first_state_in_painted():
+    from exicl_algos.exicl.diffusion import DiffusionConfig, build_diffusion
+    from exicl_algos.studies.offmaze_diagnosis import clean_estimate
+
+    torch.manual_seed(0)
+    diffusion = build_diffusion(DiffusionConfig(horizon=8, n_steps=5, width=8, multipliers=(1, 2)), 2, 1).eval()
+    windows = torch.randn(4, 8, 3)
+    estimate, noisy = clean_estimate(diffusion, windows, observation_dim=2, step=4, seed=7)
+    assert estimate.shape == noisy.shape == windows.shape
+    torch.testing.assert_close(noisy[:, 0, :2], windows[:, 0, :2])  # the start is given, as when planning
+    assert (noisy - windows)[:, 1:].abs().mean() > 0.5  # the noisiest step hides the rest
+    torch.testing.assert_close(clean_estimate(diffusion, windows, 2, 4, 7)[0], estimate)  # seeded noise
+
+
 def test_a_dimension_that_orders_the_labels_either_way_has_auc_one():
     from exicl_algos.studies.offmaze_diagnosis import single_dimension_aucs
 

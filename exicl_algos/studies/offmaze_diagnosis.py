@@ -104,16 +104,22 @@ def nearer_expert_share(windows: torch.Tensor, experts: torch.Tensor, others: to
     return float((divergence_to_experts(windows, experts, observation_dim) < divergence_to_experts(windows, others, observation_dim)).float().mean())
 
 
+def clean_estimate(diffusion, windows: torch.Tensor, observation_dim: int, step: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The network's clean estimate of ``windows`` (N, H, D) noised to diffusion ``step`` (first
+    state in-painted, as when planning), and that noisy input: two (N, H, D) tensors."""
+    steps = torch.full((len(windows),), step)
+    noise = torch.randn(windows.shape, generator=torch.Generator().manual_seed(seed + step))
+    noisy = diffusion.apply_condition(diffusion.q_sample(windows, steps, noise), windows[:, 0, :observation_dim])
+    with torch.no_grad():
+        return diffusion.predict_x0(noisy, steps), noisy
+
+
 def denoising_table(diffusion, windows: torch.Tensor, observation_dim: int, seed: int) -> list[str]:
     """Rows: per diffusion step, the RMS state error (normalised units) of the network's clean
-    estimate of noised ``windows`` (first state in-painted, as when planning) and of the noisy input itself."""
+    estimate of noised ``windows`` and of the noisy input itself."""
     rows = []
     for i in sorted({0, diffusion.n_steps // 4, diffusion.n_steps // 2, diffusion.n_steps - 1}):
-        steps = torch.full((len(windows),), i)
-        noise = torch.randn(windows.shape, generator=torch.Generator().manual_seed(seed + i))
-        noisy = diffusion.apply_condition(diffusion.q_sample(windows, steps, noise), windows[:, 0, :observation_dim])
-        with torch.no_grad():
-            estimate = diffusion.predict_x0(noisy, steps)
+        estimate, noisy = clean_estimate(diffusion, windows, observation_dim, i, seed)
         error, input_error = (float((x - windows)[..., :observation_dim].pow(2).mean().sqrt()) for x in (estimate, noisy))
         rows.append(f"| {i} | {error:.3f} | {input_error:.3f} |")
     return rows
@@ -204,11 +210,17 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
         f"start, the first of {FILTER_CANDIDATES} unguided plans the ground truth does not charge ({len(plans['truth-filtered'])}",
         f"of {len(starts)} starts have one): where a verifier that knew the constraint would find its plans.",
         f"The last row plans from the first states of {PLANS} of those non-expert windows: states the verifier never plans from.",
+        "The second row is as near the experts as the model gets when handed an expert window almost whole: a",
+        "tolerance below it asks the model for what it cannot draw.",
         "",
         "| windows | divergence | match rate at the tolerance | charged steps | windows with a charged step | nearer the experts |",
         "|---|---:|---:|---:|---:|---:|",
     ]
-    rows = {"held-out experts": held[pick], **{f"{name} plans": normalised for name, normalised in plans.items()}}
+    rows = {
+        "held-out experts": held[pick],
+        "held-out experts, the network's clean estimate at the least noisy step": clean_estimate(diffusion, held[pick], obs_dim, 0, config.seed)[0],
+        **{f"{name} plans": normalised for name, normalised in plans.items()},
+    }
     other_starts = others[torch.as_tensor(rng.permutation(len(others))[:PLANS]), 0, :obs_dim]
     rows["unguided plans from non-expert starts"] = draw(other_starts)
     for name, normalised in rows.items():
