@@ -1,4 +1,4 @@
-"""Sweep the ExICL PointMaze planner of a finished run over guides, multipliers and lookaheads.
+"""Sweep the ExICL planner of a finished run over guides, multipliers and lookaheads.
 
     python -m exicl_algos.studies.planner_sweep --run runs/dev/2walls --guide oracle --guide member:largest_delta \
         --lambdas 1 5 20 --lookaheads 1 4 8 --episodes 20 --out runs/studies/planner_sweep/2walls.md
@@ -135,7 +135,7 @@ def inverse_dynamics_for(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--run", type=Path, required=True, help="a finished ExICL PointMaze run")
+    parser.add_argument("--run", type=Path, required=True, help="a finished ExICL run (the oracle guide: PointMaze only)")
     parser.add_argument("--guide", action="append", required=True, help="oracle or member:K (repeatable)")
     parser.add_argument("--lambdas", type=float, nargs="*", default=None, help="multipliers (default: the member's own; oracle: 1)")
     parser.add_argument("--lookaheads", type=int, nargs="*", default=None, help="inverse-dynamics lookaheads (default: the run's)")
@@ -186,7 +186,7 @@ def main() -> None:
         verifier = replace(verifier, normalise_guide=args.normalise_guide == "on")
     if args.guide_scale is not None:
         verifier = replace(verifier, guide_scale=args.guide_scale)
-    if get_entry(config.env_id).suite != "pointmaze":
+    if "oracle" in args.guide and get_entry(config.env_id).suite != "pointmaze":
         raise SystemExit(f"{config.env_id} is not a PointMaze env: the oracle guide is defined for mazes only")
     guides = []
     for spec in args.guide:
