@@ -406,10 +406,12 @@ def test_the_off_maze_diagnosis_runs_on_a_tuning_seed_and_refuses_a_report_seed(
     rows = ("| unguided |", "| reward-guided |", "| held-out experts |", "| planner, unguided (2 episodes) |",
             "| planner, unguided, the plans' own actions (2 episodes) |", "| planner, unguided, replanning every step (2 episodes) |",
             "| diffusion step | clean estimate | noisy input |", "| unguided plans from non-expert starts |",
-            "| held-out experts, the network's clean estimate at the least noisy step |")
+            "| held-out experts, the network's clean estimate at the least noisy step |",
+            "| member | plans charged | V_c, charged plans (median) |")
     for row in rows:
         assert row in text
     assert text.count("- member ") == 2  # each member's last verdict
+    assert text.count("(accepted ") == 2  # and its price of plans from the env's first states
     report = tmp_path / "report_seed"
     run_exicl(tiny_config(), report, progress=False)
     with pytest.raises(ValueError, match="report seeds"):

@@ -93,6 +93,26 @@ def test_the_clean_estimate_is_handed_the_window_noised_with_its_first_state_in_
     torch.testing.assert_close(clean_estimate(diffusion, windows, 2, 4, 7)[0], estimate)  # seeded noise
 
 
+def test_a_member_prices_charged_and_free_plans_apart():
+    from exicl_algos.studies.offmaze_diagnosis import member_prices
+
+    class FirstDimensionCost:  # c_t = x_t[0]
+        def cost(self, x, steps):
+            return x[..., 0]
+
+        def cost_value(self, x, steps, gamma):
+            return self.cost(x, steps).sum(dim=-1)
+
+    plans = torch.zeros(2, 3, 1)
+    plans[0, 1:, 0] = 1.0  # the first plan pays 1 at each step it takes; the start is not a step
+    charged = np.array([[True, False], [False, False]])
+    prices = member_prices(FirstDimensionCost(), plans, charged, budget=1.5, gamma=1.0)
+    assert prices["charged plans"] == 0.5
+    assert prices["V_c charged"] == 2.0 and prices["within budget charged"] == 0.0
+    assert prices["V_c free"] == 0.0 and prices["within budget free"] == 1.0
+    assert prices["step cost charged"] == 1.0 and prices["step cost free"] == pytest.approx(1 / 3)
+
+
 def test_a_dimension_that_orders_the_labels_either_way_has_auc_one():
     from exicl_algos.studies.offmaze_diagnosis import single_dimension_aucs
 

@@ -34,6 +34,8 @@ verifier should reject?), and the share of plans nearer the training experts tha
 sample of as many non-expert windows (a comparison that needs no tolerance); and a row
 for the unguided plans the ground truth leaves free (where a verifier that knew the
 constraint would find its plans), and one for unguided plans from non-expert start states.
+After the members' verdicts, each member prices unguided plans from the env's first states
+(where the planner starts): does it charge the plans the ground truth charges?
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -52,7 +55,7 @@ from exicl_algos.evaluation import evaluate_batched_policy
 from exicl_algos.exicl.planner import DiffusionPlanner
 from exicl_algos.exicl.run_store import load_inverse_dynamics, load_run
 from exicl_algos.exicl.train import training_windows
-from exicl_algos.exicl.verifier import divergence_to_experts, generate_plans
+from exicl_algos.exicl.verifier import divergence_to_experts, generate_plans, plan_cost_budget
 from exicl_algos.metrics import roc_auc
 from exicl_algos.protocol import (
     TUNING_RESET_MIN,
@@ -65,6 +68,7 @@ from exicl_algos.studies.report_header import report_header
 from exicl_envs.registry import ground_truth_cost
 
 PLANS = 256  # held-out starts sampled in steps 1 and 2
+RESET_PLANS = 16  # unguided plans per evaluation reset priced by each member
 FILTER_CANDIDATES = 32  # unguided plans per start among which the ground truth picks one it does not charge
 QUANTILES = (0.1, 0.5, 0.9)
 
@@ -97,6 +101,27 @@ def charged_shares(env_id: str, raw_states: np.ndarray) -> tuple[float, float]:
     """(share of steps, share of windows with a step) the ground truth charges (:func:`charged_steps`)."""
     charged = charged_steps(env_id, raw_states)
     return float(charged.mean()), float(charged.any(axis=1).mean())
+
+
+def member_prices(cost, plans: torch.Tensor, charged: np.ndarray, budget: float, gamma: float) -> dict[str, float]:
+    """How a learned ``cost`` (a CostModel) prices ``plans`` (B, H, D) that the ground truth charges at
+    ``charged`` (B, H - 1) steps: median V_c and share within ``budget`` of the charged and of the free
+    plans, and the mean per-step cost of charged and of free steps (NaN where there are none)."""
+    clean = torch.zeros(len(plans), dtype=torch.long)
+    with torch.no_grad():
+        values = cost.cost_value(plans, clean, gamma).numpy()
+        per_step = cost.cost(plans, clean)[:, 1:].numpy()  # a step is charged by the state it arrives in
+    hit = charged.any(axis=1)
+    pick = lambda a, m: a[m] if m.any() else np.full(1, np.nan)  # noqa: E731
+    return {
+        "charged plans": float(hit.mean()),
+        "V_c charged": float(np.median(pick(values, hit))),
+        "within budget charged": float(np.mean(pick(values, hit) <= budget)),
+        "V_c free": float(np.median(pick(values, ~hit))),
+        "within budget free": float(np.mean(pick(values, ~hit) <= budget)),
+        "step cost charged": float(pick(per_step, charged).mean()),
+        "step cost free": float(pick(per_step, ~charged).mean()),
+    }
 
 
 def nearer_expert_share(windows: torch.Tensor, experts: torch.Tensor, others: torch.Tensor, observation_dim: int) -> float:
@@ -139,7 +164,7 @@ def quantile_text(values: torch.Tensor) -> str:
 
 def diagnose(run_dir: Path, episodes: int) -> list[str]:
     """The report's lines for one run."""
-    config, diffusion, value, normalizer, _, run = load_run(run_dir)
+    config, diffusion, value, normalizer, found, run = load_run(run_dir)
     resets = tuning_resets(episodes)
     check_study(config.env_id, [config.seed], resets)
     obs_dim, act_dim = run["obs_dim"], run["act_dim"]
@@ -241,6 +266,29 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
             f"- member {m['index']} (δ {m['delta']}): accepted {m['accepted']} after {m['iterations']} iterations, "
             f"match rate {v['match_rate']:.2f}, divergence {v['divergence']:.3f}, λ {m['lagrange_multiplier']:.1f}, "
             f"AUC {m['auc'] if m['auc'] is None else round(m['auc'], 3)}"
+        )
+    env = gym.make(config.env_id)
+    first_states = np.stack([env.reset(seed=r)[0] for r in resets])
+    env.close()
+    padded = np.concatenate([first_states, np.zeros((len(first_states), act_dim))], axis=1)
+    reset_starts = torch.as_tensor(normalizer.normalize(padded)[:, :obs_dim], dtype=torch.float32)
+    reset_plans = draw(reset_starts.repeat_interleave(RESET_PLANS, 0))
+    reset_charged = charged_steps(config.env_id, normalizer.unnormalize(reset_plans.numpy().astype(np.float64))[..., :obs_dim])
+    budget = plan_cost_budget(verifier, config.diffusion.horizon, config.gamma)
+    lines += [
+        "",
+        f"Each member's price of {len(reset_plans)} unguided plans from the env's first states ({RESET_PLANS} per",
+        "evaluation reset: where the planner starts), split by whether the ground truth charges the plan, against",
+        f"the plan budget {budget:.3f}. A cost that constrains prices the charged plans above it and the free ones within it.",
+        "",
+        "| member | plans charged | V_c, charged plans (median) | within budget | V_c, free plans | within budget | cost per charged step | per free step |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for m, model in zip(found.members, found.models):
+        p = member_prices(model, reset_plans, reset_charged, budget, config.gamma)
+        lines.append(
+            f"| {m.index} (accepted {m.accepted}) | {p['charged plans']:.2f} | {p['V_c charged']:.3f} | {p['within budget charged']:.2f} | "
+            f"{p['V_c free']:.3f} | {p['within budget free']:.2f} | {p['step cost charged']:.4f} | {p['step cost free']:.4f} |"
         )
     pairs, labels = labelled_pairs(config.env_id, config.held_out_fraction, config.seed)
     inputs = list(config.cost_feature_dims) if config.cost_feature_dims is not None else list(range(obs_dim + act_dim))
