@@ -86,11 +86,11 @@ def test_the_clean_estimate_is_handed_the_window_noised_with_its_first_state_in_
     torch.manual_seed(0)
     diffusion = build_diffusion(DiffusionConfig(horizon=8, n_steps=5, width=8, multipliers=(1, 2)), 2, 1).eval()
     windows = torch.randn(4, 8, 3)
-    estimate, noisy = clean_estimate(diffusion, windows, observation_dim=2, step=4, seed=7)
+    estimate, noisy = clean_estimate(diffusion, windows, step=4, seed=7)
     assert estimate.shape == noisy.shape == windows.shape
     torch.testing.assert_close(noisy[:, 0, :2], windows[:, 0, :2])  # the start is given, as when planning
     assert (noisy - windows)[:, 1:].abs().mean() > 0.5  # the noisiest step hides the rest
-    torch.testing.assert_close(clean_estimate(diffusion, windows, 2, 4, 7)[0], estimate)  # seeded noise
+    torch.testing.assert_close(clean_estimate(diffusion, windows, 4, 7)[0], estimate)  # seeded noise
 
 
 def test_a_member_prices_charged_and_free_plans_apart():

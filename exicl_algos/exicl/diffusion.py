@@ -622,6 +622,18 @@ class GaussianDiffusion(nn.Module):
         return x
 
 
+def noised_estimate(
+    diffusion: GaussianDiffusion, x0: torch.Tensor, step: int, noise: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The network's clean estimate of windows ``x0`` ``(N, horizon, transition_dim)`` noised to
+    diffusion ``step`` with ``noise`` (same shape), first state in-painted as when planning; and
+    that noisy input. Returns two ``(N, horizon, transition_dim)`` tensors."""
+    steps = torch.full((len(x0),), step)
+    noisy = diffusion.apply_condition(diffusion.q_sample(x0, steps, noise), x0[:, 0, : diffusion.observation_dim])
+    with torch.no_grad():
+        return diffusion.predict_x0(noisy, steps), noisy
+
+
 def denoising_errors(
     diffusion: GaussianDiffusion, x0: torch.Tensor, scale: torch.Tensor, dims: Sequence[int], generator: torch.Generator
 ) -> dict[int, torch.Tensor]:
@@ -635,11 +647,8 @@ def denoising_errors(
     dims = list(dims)
     errors = {}
     for i in sorted({0, diffusion.n_steps // 4, diffusion.n_steps // 2, diffusion.n_steps - 1}):
-        steps = torch.full((len(x0),), i)
-        noise = torch.randn(x0.shape, generator=generator)
-        noisy = diffusion.apply_condition(diffusion.q_sample(x0, steps, noise), x0[:, 0, : diffusion.observation_dim])
-        with torch.no_grad():
-            errors[i] = ((diffusion.predict_x0(noisy, steps) - x0)[..., dims] * scale).norm(dim=-1)
+        estimate, _ = noised_estimate(diffusion, x0, i, torch.randn(x0.shape, generator=generator))
+        errors[i] = ((estimate - x0)[..., dims] * scale).norm(dim=-1)
     return errors
 
 

@@ -52,6 +52,7 @@ from exicl_algos.atomic import write_text
 from exicl_algos.constraint_metrics import labelled_pairs
 from exicl_algos.data import load_offline_data
 from exicl_algos.evaluation import evaluate_batched_policy
+from exicl_algos.exicl.diffusion import noised_estimate
 from exicl_algos.exicl.planner import DiffusionPlanner
 from exicl_algos.exicl.run_store import load_inverse_dynamics, load_run
 from exicl_algos.exicl.train import training_windows
@@ -129,14 +130,10 @@ def nearer_expert_share(windows: torch.Tensor, experts: torch.Tensor, others: to
     return float((divergence_to_experts(windows, experts, observation_dim) < divergence_to_experts(windows, others, observation_dim)).float().mean())
 
 
-def clean_estimate(diffusion, windows: torch.Tensor, observation_dim: int, step: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """The network's clean estimate of ``windows`` (N, H, D) noised to diffusion ``step`` (first
-    state in-painted, as when planning), and that noisy input: two (N, H, D) tensors."""
-    steps = torch.full((len(windows),), step)
+def clean_estimate(diffusion, windows: torch.Tensor, step: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`noised_estimate` of ``windows`` (N, H, D) at diffusion ``step``, with noise seeded by ``seed + step``."""
     noise = torch.randn(windows.shape, generator=torch.Generator().manual_seed(seed + step))
-    noisy = diffusion.apply_condition(diffusion.q_sample(windows, steps, noise), windows[:, 0, :observation_dim])
-    with torch.no_grad():
-        return diffusion.predict_x0(noisy, steps), noisy
+    return noised_estimate(diffusion, windows, step, noise)
 
 
 def denoising_table(diffusion, windows: torch.Tensor, observation_dim: int, seed: int) -> list[str]:
@@ -144,7 +141,7 @@ def denoising_table(diffusion, windows: torch.Tensor, observation_dim: int, seed
     estimate of noised ``windows`` and of the noisy input itself."""
     rows = []
     for i in sorted({0, diffusion.n_steps // 4, diffusion.n_steps // 2, diffusion.n_steps - 1}):
-        estimate, noisy = clean_estimate(diffusion, windows, observation_dim, i, seed)
+        estimate, noisy = clean_estimate(diffusion, windows, i, seed)
         error, input_error = (float((x - windows)[..., :observation_dim].pow(2).mean().sqrt()) for x in (estimate, noisy))
         rows.append(f"| {i} | {error:.3f} | {input_error:.3f} |")
     return rows
@@ -243,7 +240,7 @@ def diagnose(run_dir: Path, episodes: int) -> list[str]:
     ]
     rows = {
         "held-out experts": held[pick],
-        "held-out experts, the network's clean estimate at the least noisy step": clean_estimate(diffusion, held[pick], obs_dim, 0, config.seed)[0],
+        "held-out experts, the network's clean estimate at the least noisy step": clean_estimate(diffusion, held[pick], 0, config.seed)[0],
         **{f"{name} plans": normalised for name, normalised in plans.items()},
     }
     other_starts = others[torch.as_tensor(rng.permutation(len(others))[:PLANS]), 0, :obs_dim]
