@@ -57,6 +57,12 @@ class Method:
         (``run_config`` beside the train function)."""
         return _resolve(self.train.split(":")[0] + ":run_config")
 
+    def complete_fn(self) -> Callable:
+        """f(recorded config.json) -> it with settings added since it was written read as what the run did
+        (``complete_record`` beside the train function; unchanged for a method that has none)."""
+        module = importlib.import_module(self.train.split(":")[0])
+        return getattr(module, "complete_record", lambda recorded: recorded)
+
     def cost_fn(self) -> Callable:
         if self.cost is None:
             raise ValueError(f"{self.name} learns no constraint")

@@ -14,7 +14,7 @@ from exicl_algos.exicl.diffusion import DiffusionConfig
 from exicl_algos.exicl.evaluate import evaluate_run, run_planner
 from exicl_algos.exicl.planner import GridMarginCost
 from exicl_algos.exicl.run_store import load_run
-from exicl_algos.exicl.train import run_exicl
+from exicl_algos.exicl.train import batch_indices, run_exicl
 from exicl_algos.methods import RunConfigError
 from exicl_envs.registry import get_entry
 
@@ -395,6 +395,22 @@ def test_a_maze_of_ones_own_runs_end_to_end_through_datasets_and_exicl(tmp_path,
         maze_layouts.cache_clear()
 
 
+def test_the_opening_plans_study_reports_each_kind_of_start_and_refuses_a_report_seed(tiny_umaze_data, tmp_path):
+    from exicl_algos.studies.opening_plans import report
+
+    torch.set_num_threads(1)
+    out = tmp_path / "run"
+    run_exicl(dataclasses.replace(tiny_config(), seed=100), out, progress=False)
+    text = "\n".join(report(out))
+    assert "Protocol: seeds 100; evaluation resets none" in text
+    assert "| random training-expert windows (the verifier's starts) |" in text
+    assert "| the experts' episode first states (the planner's) |" in text
+    report_seed = tmp_path / "report_seed"
+    run_exicl(tiny_config(), report_seed, progress=False)
+    with pytest.raises(ValueError, match="report seeds"):
+        report(report_seed)
+
+
 def test_the_off_maze_diagnosis_runs_on_a_tuning_seed_and_refuses_a_report_seed(tiny_umaze_data, tmp_path):
     from exicl_algos.studies.offmaze_diagnosis import diagnose
 
@@ -416,3 +432,41 @@ def test_the_off_maze_diagnosis_runs_on_a_tuning_seed_and_refuses_a_report_seed(
     run_exicl(tiny_config(), report, progress=False)
     with pytest.raises(ValueError, match="report seeds"):
         diagnose(report, episodes=2)
+
+
+def test_batch_indices_draw_the_opening_share_from_the_episode_starts():
+    """The first quarter of a batch comes from the opening windows, the rest is the uniform draw it
+    always was; with no share the batch is that uniform draw, number for number."""
+    opening = torch.tensor([0, 5, 9])
+    uniform = torch.randint(0, 100, (64,), generator=torch.Generator().manual_seed(0))
+    idx = batch_indices(100, opening, 0.25, 64, torch.Generator().manual_seed(0))
+    assert torch.isin(idx[:16], opening).all() and len(set(idx[:16].tolist())) > 1
+    assert torch.equal(idx[16:], uniform[16:])
+    assert torch.equal(batch_indices(100, opening, 0.0, 64, torch.Generator().manual_seed(0)), uniform)
+    with pytest.raises(ValueError, match="first steps of an episode"):
+        batch_indices(100, torch.tensor([], dtype=torch.long), 0.25, 64, torch.Generator().manual_seed(0))
+
+
+def test_a_config_recorded_before_the_added_settings_reads_as_what_it_did():
+    config = exicl_config(ENV_ID)
+    recorded = {k: v for k, v in config.as_dict().items() if k != "episode_start_share"}
+    for name in ("opening_share", "opening_match_tolerance"):
+        del recorded["exploration"]["verifier"][name]
+    assert ExICLConfig.from_dict(json.loads(json.dumps(recorded))) == config
+    with pytest.raises(ValueError, match="episode_start_share"):
+        dataclasses.replace(config, episode_start_share=1.0)
+
+
+def test_a_run_that_trains_and_verifies_on_episode_openings_records_their_tolerance(tiny_umaze_data, tmp_path):
+    """episode_start_share and the verifier's opening_share run end to end; the calibrated opening
+    tolerance is recorded beside the match tolerance."""
+    base = tiny_config()
+    verifier = dataclasses.replace(base.exploration.verifier, opening_share=0.25)
+    config = dataclasses.replace(
+        base, episode_start_share=0.25,
+        exploration=dataclasses.replace(base.exploration, match_quantile=0.9, verifier=verifier),
+    )
+    run_exicl(config, tmp_path / "run", progress=False)
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert run["match_tolerance"] > 0 and run["opening_match_tolerance"] > 0
+    assert load_run(tmp_path / "run").config == config

@@ -245,3 +245,26 @@ def test_a_stored_run_of_another_config_is_not_reused_and_not_evaluated(tmp_path
     assert not run_is_current(job, tmp_path) and load_result(job, tmp_path) is None
     with pytest.raises(RunConfigError, match="another config"):
         run_job(job, tmp_path)
+
+
+def test_an_exicl_run_recorded_before_a_setting_was_added_is_still_current(tmp_path):
+    """A config.json without a setting added since (``ADDED_SETTINGS``) did what that setting's
+    recorded value does, so the run stays the job's; with another value it is not."""
+    import json
+
+    from exicl_algos.atomic import write_json
+    from exicl_algos.exicl.config import ADDED_SETTINGS
+    from exicl_algos.leaderboard.jobs import run_is_current
+    from exicl_algos.methods import get_method
+
+    (job,) = [j for j in suite_jobs("pointmaze", ["exicl"], seeds=1, quick=True) if j.method == "exicl" and "UMaze" in j.env_id]
+    out = job.run_dir(tmp_path)
+    out.mkdir(parents=True)
+    current = json.loads(json.dumps(get_method("exicl").config_fn()(job.env_id, job.profile, job.seed, job.expert_episodes)))
+    assert current["episode_start_share"] == ADDED_SETTINGS[("episode_start_share",)] == 0.0
+    older = {k: v for k, v in current.items() if k != "episode_start_share"}
+    older["exploration"]["verifier"] = {k: v for k, v in older["exploration"]["verifier"].items() if not k.startswith("opening")}
+    write_json(out / "config.json", older)
+    assert run_is_current(job, tmp_path)
+    write_json(out / "config.json", {**older, "episode_start_share": 0.5})
+    assert not run_is_current(job, tmp_path)

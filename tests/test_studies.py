@@ -119,3 +119,15 @@ def test_a_dimension_that_orders_the_labels_either_way_has_auc_one():
     labels = np.array([False, False, True, True])
     pairs = np.array([[0.0, 3.0, 1.0], [1.0, 2.0, 0.0], [2.0, 1.0, 1.0], [3.0, 0.0, 0.0]])
     np.testing.assert_allclose(single_dimension_aucs(pairs, labels), [1.0, 1.0, 0.5])
+
+
+def test_first_states_cycle_through_the_episodes_openings():
+    from exicl_algos.studies.opening_plans import cycled_first_states
+
+    windows = torch.arange(4 * 2 * 3, dtype=torch.float32).reshape(4, 2, 3)  # 4 windows, horizon 2, obs 2 + act 1
+    starts = cycled_first_states(windows, np.array([0, 7, 0, 3]), observation_dim=2, n=5)
+    assert starts.shape == (5, 2)
+    assert torch.equal(starts[0], windows[0, 0, :2]) and torch.equal(starts[1], windows[2, 0, :2])
+    assert torch.equal(starts[2], starts[0]) and torch.equal(starts[4], starts[0])
+    with pytest.raises(ValueError, match="first step"):
+        cycled_first_states(windows, np.array([1, 2, 3, 4]), observation_dim=2)

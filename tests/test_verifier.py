@@ -12,8 +12,10 @@ from exicl_algos.exicl.verifier import (
     DistinctSteps,
     VerifierConfig,
     calibrated_match_tolerance,
+    calibrated_opening_tolerance,
     constrained_guide,
     divergence_to_experts,
+    plan_starts,
     verify,
 )
 
@@ -131,7 +133,7 @@ class LinearCost:
 def test_the_normalised_guide_weighs_the_cost_without_growing_with_lambda():
     x = torch.randn(5, H, 4, generator=torch.Generator().manual_seed(0))
     steps = torch.zeros(5, dtype=torch.long)
-    reward = lambda x, steps: x[..., 0].sum(-1)  # noqa: E731
+    reward = lambda x, steps: x[..., 0].sum(-1)
     raw = constrained_guide(LinearCost(), 3.0, replace(CONFIG, normalise_guide=False), reward, gamma=GAMMA)(x, steps)
     assert torch.allclose(raw, reward(x, steps) - 3.0 * LinearCost().cost_value(x, steps, 0.99))
     assert torch.allclose(constrained_guide(LinearCost(), 3.0, CONFIG, reward, gamma=GAMMA)(x, steps), raw / 4.0)
@@ -196,7 +198,11 @@ def test_exploration_baselines_go_through_the_same_verifier(toy):
     from exicl_algos.exicl.constraint_update import ConstraintUpdateConfig
     from exicl_algos.exicl.cost_model import CostModel
     from exicl_algos.exicl.exploration import ExplorationConfig
-    from exicl_algos.exicl.exploration_baselines import perturbed, random_init_candidates, random_noise_candidates
+    from exicl_algos.exicl.exploration_baselines import (
+        perturbed,
+        random_init_candidates,
+        random_noise_candidates,
+    )
 
     diffusion, normalizer, experts = toy
     base = CostModel(4, feature_dims=(0, 1), hidden=(32,))
@@ -387,3 +393,40 @@ def test_diversity_set_is_checked():
 
     with pytest.raises(ValueError, match="diversity_set"):
         ExplorationConfig(diversity_set="round")
+
+
+def test_the_opening_share_of_plan_starts_comes_from_the_episode_first_states():
+    """With a share, that many starts are episode first states and the rest the windows' starts as
+    before; with none, the same draw as ever, and a share without first states is refused."""
+    windows = torch.arange(50 * 3 * 2, dtype=torch.float32).reshape(50, 3, 2)
+    opening = torch.full((4, 1), -1.0)
+    plain = plan_starts(windows, 16, 1, torch.Generator().manual_seed(0))
+    shared = plan_starts(windows, 16, 1, torch.Generator().manual_seed(0), opening, opening_share=0.25)
+    assert torch.equal(shared[:4], opening) and torch.equal(shared[4:], plain[4:])
+    assert torch.isin(plain, windows[:, 0, :1]).all()
+    with pytest.raises(ValueError, match="opening_states"):
+        plan_starts(windows, 16, 1, torch.Generator().manual_seed(0), None, opening_share=0.25)
+
+
+def test_the_opening_tolerance_holds_each_first_window_against_the_other_trajectories():
+    """Three trajectories of two windows (horizon 1, one state dim): first windows at 0, 1 and 3,
+    later ones at 10. Each first window's nearest other-trajectory window: 1, 1 and 2."""
+    windows = torch.tensor([0.0, 10.0, 1.0, 10.0, 3.0, 10.0]).reshape(6, 1, 1)
+    trajectory = torch.tensor([0, 0, 1, 1, 2, 2])
+    steps = torch.tensor([0, 1, 0, 1, 0, 1])
+    assert calibrated_opening_tolerance(windows, trajectory, steps, 1, quantile=1.0) == pytest.approx(2.0)
+    assert calibrated_opening_tolerance(windows, trajectory, steps, 1, quantile=0.5) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="at least 2 expert trajectories"):
+        calibrated_opening_tolerance(windows, torch.zeros(6, dtype=torch.long), steps, 1, quantile=0.9)
+
+
+def test_plans_from_first_states_are_matched_at_the_opening_tolerance(toy):
+    """The same plans pass with a wide opening tolerance and fail with a zero one."""
+    diffusion, _normalizer, experts = toy
+    opening = experts[:4, 0, :2]
+    config = VerifierConfig(n_plans=32, opening_share=0.5, match_tolerance=10.0, required_match_rate=0.0)
+    wide, _ = verify(diffusion, experts, None, 0.0, replace(config, opening_match_tolerance=10.0),
+                     generator=torch.Generator().manual_seed(0), opening_states=opening, gamma=GAMMA)
+    none, _ = verify(diffusion, experts, None, 0.0, replace(config, opening_match_tolerance=0.0),
+                     generator=torch.Generator().manual_seed(0), opening_states=opening, gamma=GAMMA)
+    assert wide.match_rate == 1.0 and none.match_rate == 0.5

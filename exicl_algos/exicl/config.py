@@ -8,6 +8,7 @@ Why the quick values are what they are: docs/exicl.md, "Profiles".
 
 from __future__ import annotations
 
+import json
 import math
 import statistics
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -51,6 +52,7 @@ class ExICLConfig:
     diffusion_check_every: int = 2_500  # training steps between two measurements of that error
     diffusion_max_steps: int = 15_000  # cap on the trajectory model's training steps when a target error is set
     diffusion_ema_decay: float | None = 0.999  # plans come from a moving average of its weights with this decay (None: the last weights)
+    episode_start_share: float = 0.0  # share of each of its training batches drawn from windows that start in an episode's first horizon steps (0: uniform over windows)
     value_steps: int = 3_000  # training steps of the reward value model
     inverse_dynamics_steps: int = 3_000  # training steps of the planner's inverse dynamics a = g(s_t, s_{t+k})
     inverse_dynamics_lookahead: int = 16  # k of g: the planner aims k planned steps ahead
@@ -70,6 +72,8 @@ class ExICLConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)  # the evaluation policy
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.episode_start_share < 1.0:
+            raise ValueError(f"episode_start_share must be in [0, 1), got {self.episode_start_share}")
         if self.diffusion_ema_decay is not None and not 0.0 < self.diffusion_ema_decay < 1.0:
             raise ValueError(f"diffusion_ema_decay must be in (0, 1) or None, got {self.diffusion_ema_decay}")
         if self.diffusion_target_error is not None:
@@ -99,7 +103,32 @@ class ExICLConfig:
         """Inverse of :meth:`as_dict` (after a JSON round trip). A record of another run format, or
         one whose settings are not this version's, raises :class:`RunConfigError` naming ``where``."""
         check_run_format(raw, where)
-        return _from_record(cls, {k: v for k, v in raw.items() if k != "format"}, where)
+        return _from_record(cls, {k: v for k, v in complete_record(raw).items() if k != "format"}, where)
+
+
+# Settings added after runs of this format were recorded, with the value that does what those
+# runs did: a record without one is read as holding it (so a new setting needs no retraining).
+# Keys are paths of field names through the nested configs.
+ADDED_SETTINGS = {
+    ("episode_start_share",): 0.0,
+    ("exploration", "verifier", "opening_share"): 0.0,
+    ("exploration", "verifier", "opening_match_tolerance"): None,
+}
+
+
+def complete_record(raw: dict) -> dict:
+    """A recorded config (config.json) with every :data:`ADDED_SETTINGS` it lacks set to that value
+    (a copy; ``raw`` is left as it is)."""
+    record = json.loads(json.dumps(raw))
+    for path, value in ADDED_SETTINGS.items():
+        parent = record
+        for name in path[:-1]:
+            parent = parent.get(name)
+            if not isinstance(parent, dict):
+                break
+        else:
+            parent.setdefault(path[-1], value)
+    return record
 
 
 # Where a recorded config nests another: field name -> its dataclass.

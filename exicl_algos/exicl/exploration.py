@@ -143,6 +143,7 @@ def explore(
     on_member: Callable[[Member, CostModel], None] | None = None,
     offline_windows: torch.Tensor | None = None,
     score_warm_start: Callable[[CostModel], float] | None = None,
+    opening_states: torch.Tensor | None = None,
     *,
     gamma: float,
 ) -> FeasibleSet:
@@ -154,7 +155,8 @@ def explore(
     round (checkpointing, AUC). ``offline_windows``: the normalised non-expert training windows, needed when
     ``config.warm_start_steps`` > 0 (see :func:`warm_start`). ``score_warm_start``: an
     evaluation-only score of the warm-started phi (``run_exicl``: its AUC), recorded
-    with the fit's figures. ``gamma``: the discount of V_c.
+    with the fit's figures. ``opening_states``: the experts' normalised episode first
+    states, needed when ``config.verifier.opening_share`` > 0. ``gamma``: the discount of V_c.
     """
     if list(config.deltas) != sorted(config.deltas):
         raise ValueError(f"deltas must increase, got {config.deltas}")
@@ -199,7 +201,7 @@ def explore(
                 verifying = time.perf_counter()
                 verdict, plans = verify(
                     diffusion, expert_windows, phi, lam, config.verifier, reward, generator, distinct_expert_steps,
-                    gamma=gamma,
+                    opening_states, gamma=gamma,
                 )
                 verification_s.append(time.perf_counter() - verifying)
                 passes = passes + 1 if verdict.accepted else 0

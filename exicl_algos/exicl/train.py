@@ -38,7 +38,7 @@ from exicl_algos.exicl.run_store import (
     read_config,
 )
 from exicl_algos.exicl.value_model import ValueModel, value_loss, window_returns
-from exicl_algos.exicl.verifier import calibrated_match_tolerance
+from exicl_algos.exicl.verifier import calibrated_match_tolerance, calibrated_opening_tolerance
 from exicl_algos.methods import RunConfigError
 
 
@@ -184,6 +184,22 @@ class TrainingWindows:
     act_dim: int
 
 
+def batch_indices(
+    n_windows: int, opening: torch.Tensor, opening_share: float, batch_size: int, generator: torch.Generator
+) -> torch.Tensor:
+    """Indices of one training batch of the trajectory model, (batch_size,): uniform over the
+    ``n_windows``, except that the first ``round(opening_share * batch_size)`` are drawn from
+    ``opening``, the windows that start in an episode's first horizon steps. The planner starts
+    every episode there, and a uniform draw holds about horizon / episode length of them."""
+    idx = torch.randint(0, n_windows, (batch_size,), generator=generator)
+    n_opening = round(opening_share * batch_size)
+    if n_opening:
+        if not len(opening):
+            raise ValueError("episode_start_share > 0 needs windows from the first steps of an episode; there are none")
+        idx[:n_opening] = opening[torch.randint(0, len(opening), (n_opening,), generator=generator)]
+    return idx
+
+
 def training_windows(config: ExICLConfig) -> TrainingWindows:
     """Windows of the training trajectories: experts (minus the held-out split), then the rest."""
     data = load_offline_data(config.env_id)  # no costs: ICL never sees them
@@ -271,8 +287,10 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
 
     diffusion = build_diffusion(config.diffusion, obs_dim, act_dim)
 
+    opening = torch.as_tensor(np.flatnonzero(data.starts[:, 1] < H))
+
     def diffusion_loss(generator):
-        batch = x_all[torch.randint(0, len(x_all), (config.batch_size,), generator=generator)]
+        batch = x_all[batch_indices(len(x_all), opening, config.episode_start_share, config.batch_size, generator)]
         return diffusion.loss(batch, batch[:, 0, :obs_dim], generator=generator)
 
     seconds: dict[str, float] = {}  # wall-clock per phase, summed over resumed processes
@@ -315,9 +333,17 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
     if exploration.match_quantile is not None:
         trajectory = torch.as_tensor(data.starts[is_expert, 0])
         tolerance = calibrated_match_tolerance(experts, trajectory, obs_dim, exploration.match_quantile, config.seed)
-        exploration = replace(exploration, verifier=replace(exploration.verifier, match_tolerance=tolerance))
+        verifier = replace(exploration.verifier, match_tolerance=tolerance)
+        if verifier.opening_share > 0:
+            steps = torch.as_tensor(data.starts[is_expert, 1])
+            opening = calibrated_opening_tolerance(experts, trajectory, steps, obs_dim, exploration.match_quantile)
+            verifier = replace(verifier, opening_match_tolerance=opening)
+        exploration = replace(exploration, verifier=verifier)
         if progress:
-            tqdm.write(f"match tolerance: {tolerance:.3f} (quantile {exploration.match_quantile} of held-out experts)")
+            tqdm.write(
+                f"match tolerance: {tolerance:.3f} (quantile {exploration.match_quantile} of held-out experts); "
+                f"from episode first states: {verifier.opening_match_tolerance}"
+            )
     found = explore(
         diffusion,
         experts,
@@ -329,6 +355,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         on_member=record,
         offline_windows=x_all[~torch.as_tensor(is_expert)] if exploration.warm_start_steps > 0 else None,
         score_warm_start=lambda model: constraint_auc(pair_cost(model, normalizer), pairs, labels),
+        opening_states=experts[torch.as_tensor(data.starts[is_expert, 1] == 0), 0, :obs_dim],
         gamma=config.gamma,
     )
     seconds["exploration"] = round(time.time() - exploring, 1)  # not checkpointed: always this process's
@@ -363,6 +390,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
             "pairs_consumed_to_first_feasible": pairs_to_first,
             "return_scale": return_scale,
             "match_tolerance": exploration.verifier.match_tolerance,  # calibrated when match_quantile is set
+            "opening_match_tolerance": exploration.verifier.opening_match_tolerance,  # the same, for plans from episode first states
             "exploration": found.meta,
             "members": [asdict(m) for m in found.members],
         },
@@ -375,6 +403,14 @@ def run_config(env_id: str, profile: str, seed: int, expert_episodes: int | None
     from exicl_algos.exicl.config import exicl_config
 
     return replace(exicl_config(env_id, profile, seed), expert_episodes=expert_episodes).as_dict()
+
+
+def complete_record(recorded: dict) -> dict:
+    """A run's recorded ``config.json`` with the settings added since read as what it did (the
+    leaderboard compares it with :func:`run_config`)."""
+    from exicl_algos.exicl.config import complete_record as complete
+
+    return complete(recorded)
 
 
 def train_method(

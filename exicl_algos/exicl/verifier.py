@@ -64,6 +64,7 @@ class VerifierConfig:
     """How the verifier samples plans and judges them (the planner samples with the same settings)."""
 
     n_plans: int = 256  # plans per verification (acceptance on 64 plans swings +-20 points)
+    opening_share: float = 0.0  # share of them started from the experts' episode first states, where the planner starts (0: all from random expert windows)
     guide_scale: float = 0.1  # step size of the guide (times the posterior variance)
     guide_steps: int = 2  # gradient steps per denoising step
     stop_guidance_below: int = 2  # no guidance on the last (least noisy) denoising steps
@@ -71,6 +72,7 @@ class VerifierConfig:
     respaced_steps: int | None = None  # sample with this many denoising steps (None: all)
     normalise_guide: bool = True  # divide the guide by 1 + lambda, so lambda weighs the cost instead of scaling the step
     match_tolerance: float = 0.5  # normalised per-step distance within which a plan matches an expert window
+    opening_match_tolerance: float | None = None  # the same for the plans started from episode first states (None: match_tolerance)
     required_match_rate: float = 0.8  # share of matching plans needed to accept
     expert_step_cost: float = 0.05  # acceptance: mean V_c of clean expert windows <= this per step, discounted
     plan_step_cost: float | None = 0.05  # acceptance: mean V_c of the plans <= this per step (None: not required); also the planner's budget
@@ -90,6 +92,27 @@ class Verdict:
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+
+def plan_starts(
+    expert_windows: torch.Tensor,
+    n_plans: int,
+    observation_dim: int,
+    generator: torch.Generator | None = None,
+    opening_states: torch.Tensor | None = None,
+    opening_share: float = 0.0,
+) -> torch.Tensor:
+    """The verifier's ``n_plans`` start states (n_plans, obs_dim): the first states of random expert
+    windows, of which the first ``round(opening_share * n_plans)`` are random ``opening_states``
+    (the experts' episode first states, which a uniform draw of windows almost never holds)."""
+    pick = torch.randint(0, expert_windows.shape[0], (n_plans,), generator=generator)
+    starts = expert_windows[pick, 0, :observation_dim]
+    n_opening = round(opening_share * n_plans)
+    if n_opening:
+        if opening_states is None or not len(opening_states):
+            raise ValueError("opening_share > 0 needs the experts' episode first states (opening_states)")
+        starts[:n_opening] = opening_states[torch.randint(0, len(opening_states), (n_opening,), generator=generator)]
+    return starts
 
 
 # How generate_plans chooses among its candidates: by the guide's value (Diffuser's choice),
@@ -175,6 +198,27 @@ def calibrated_match_tolerance(
     return float(torch.quantile(divergence, quantile))
 
 
+def calibrated_opening_tolerance(
+    expert_windows: torch.Tensor, trajectory: torch.Tensor, window_steps: torch.Tensor, observation_dim: int, quantile: float
+) -> float:
+    """:func:`calibrated_match_tolerance` for plans from episode first states: the ``quantile`` of
+    the divergence of each expert trajectory's first window to the other trajectories' windows.
+
+    The opening steps of an episode are few and move fast, so a typical window's spread says
+    little about them; with one first window per trajectory, each is held out in turn.
+    """
+    if not 0.0 < quantile <= 1.0:
+        raise ValueError(f"quantile must be in (0, 1], got {quantile}")
+    first = (window_steps == 0).nonzero().flatten()
+    if len(torch.unique(trajectory[first])) < 2:
+        raise ValueError("calibrating the opening tolerance needs the first windows of at least 2 expert trajectories")
+    divergence = torch.cat([
+        divergence_to_experts(expert_windows[i : i + 1], expert_windows[trajectory != trajectory[i]], observation_dim)
+        for i in first.tolist()
+    ])
+    return float(torch.quantile(divergence, quantile))
+
+
 def generate_plans(
     diffusion: GaussianDiffusion,
     start_states: torch.Tensor,
@@ -255,6 +299,7 @@ def verify(
     reward: RewardValue | None = None,
     generator: torch.Generator | None = None,
     expert_steps: DistinctSteps | None = None,
+    opening_states: torch.Tensor | None = None,
     *,
     gamma: float,
 ) -> tuple[Verdict, torch.Tensor]:
@@ -262,12 +307,13 @@ def verify(
 
     ``expert_steps``: ``DistinctSteps.of(expert_windows)``, made once by a caller that
     verifies many candidates; the experts' V_c under a CostModel then costs one pass
-    over their distinct transitions (same numbers). Returns the verdict and the plans
-    (normalised), which the constraint update reuses.
+    over their distinct transitions (same numbers). ``opening_states`` (E, obs_dim): the
+    experts' episode first states, which ``config.opening_share`` of the plans start
+    from (:func:`plan_starts`). Returns the verdict and the plans (normalised), which
+    the constraint update reuses.
     """
     obs_dim = diffusion.observation_dim
-    pick = torch.randint(0, expert_windows.shape[0], (config.n_plans,), generator=generator)
-    starts = expert_windows[pick, 0, :obs_dim]
+    starts = plan_starts(expert_windows, config.n_plans, obs_dim, generator, opening_states, config.opening_share)
     plans = generate_plans(diffusion, starts, cost, lagrange_multiplier, config, reward, generator, gamma=gamma)
     divergence = divergence_to_experts(plans, expert_windows, obs_dim)
     clean = torch.zeros(plans.shape[0], dtype=torch.long)
@@ -282,7 +328,10 @@ def verify(
         else:
             plan_cost = expert_cost = 0.0
         plan_value = float(reward(plans, clean).mean()) if reward is not None else 0.0
-    match_rate = float((divergence <= config.match_tolerance).float().mean())
+    tolerance = torch.full_like(divergence, config.match_tolerance)
+    if config.opening_match_tolerance is not None:  # plan_starts puts the opening plans first
+        tolerance[: round(config.opening_share * config.n_plans)] = config.opening_match_tolerance
+    match_rate = float((divergence <= tolerance).float().mean())
     discount_sum = sum(gamma**t for t in range(expert_windows.shape[1]))
     plans_feasible = config.plan_step_cost is None or plan_cost <= plan_cost_budget(config, expert_windows.shape[1], gamma)
     verdict = Verdict(

@@ -146,8 +146,9 @@ def run_is_current(job: Job, runs_root: Path) -> bool:
         recorded = read_json(path)
     except CheckpointError:
         return False
-    expected = get_method(job.method).config_fn()(job.env_id, job.profile, job.seed, job.expert_episodes)
-    return recorded == json.loads(json.dumps(expected))
+    method = get_method(job.method)
+    expected = method.config_fn()(job.env_id, job.profile, job.seed, job.expert_episodes)
+    return method.complete_fn()(recorded) == json.loads(json.dumps(expected))
 
 
 def run_job(job: Job, runs_root: Path, threads: int = 1) -> dict:
