@@ -449,9 +449,14 @@ def test_batch_indices_draw_the_opening_share_from_the_episode_starts():
 
 def test_a_config_recorded_before_the_added_settings_reads_as_what_it_did():
     config = exicl_config(ENV_ID)
-    recorded = {k: v for k, v in config.as_dict().items() if k != "episode_start_share"}
-    for name in ("opening_share", "opening_match_tolerance"):
-        del recorded["exploration"]["verifier"][name]
+    from exicl_algos.exicl.config import ADDED_SETTINGS
+
+    recorded = config.as_dict()
+    for path in ADDED_SETTINGS:  # as a run recorded before any of them was added
+        parent = recorded
+        for name in path[:-1]:
+            parent = parent[name]
+        del parent[path[-1]]
     assert ExICLConfig.from_dict(json.loads(json.dumps(recorded))) == config
     with pytest.raises(ValueError, match="episode_start_share"):
         dataclasses.replace(config, episode_start_share=1.0)
@@ -470,3 +475,15 @@ def test_a_run_that_trains_and_verifies_on_episode_openings_records_their_tolera
     run = json.loads((tmp_path / "run" / "run.json").read_text())
     assert run["match_tolerance"] > 0 and run["opening_match_tolerance"] > 0
     assert load_run(tmp_path / "run").config == config
+
+
+def test_a_run_whose_cost_inputs_are_chosen_from_the_data_records_and_uses_them(tiny_umaze_data, tmp_path):
+    from exicl_algos.exicl.feasible_set import FeasibleSet
+
+    config = dataclasses.replace(tiny_config(), cost_separating_auc=0.6)
+    run_exicl(config, tmp_path / "run", progress=False)
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    dims = run["cost_feature_dims"]
+    assert dims and set(dims) <= set(range(run["obs_dim"]))
+    found = FeasibleSet.load(tmp_path / "run" / "constraints")
+    assert list(found.models[0].feature_dims.tolist()) == dims

@@ -63,6 +63,7 @@ class ExICLConfig:
     cost_state_only: bool = True  # phi sees the state part of x_t only
     cost_feature_dims: tuple[int, ...] | None = None  # phi sees these dims of x_t only (set: overrides cost_state_only)
     cost_fourier_octaves: int = 0  # phi also sees sin/cos of its inputs at 1, 2, 4, ... x pi (0: raw inputs only)
+    cost_separating_auc: float | None = None  # phi and the support test read the state dims that tell expert from non-expert steps with at least this AUC (set: overrides cost_feature_dims and support_dims)
     max_windows: int = 200_000  # cap on training windows (memory)
     pad_episode_ends: bool = True  # a window starts at every step, padded past the episode's end
     held_out_fraction: float = 0.1  # expert trajectories kept out of training, for the metrics
@@ -113,6 +114,7 @@ ADDED_SETTINGS = {
     ("episode_start_share",): 0.0,
     ("exploration", "verifier", "opening_share"): 0.0,
     ("exploration", "verifier", "opening_match_tolerance"): None,
+    ("cost_separating_auc",): None,
 }
 
 

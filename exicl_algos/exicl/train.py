@@ -20,6 +20,7 @@ from exicl_algos.checkpoints import load_checkpoint, read_json, save_checkpoint
 from exicl_algos.constraint_metrics import constraint_auc, held_out_split, labelled_pairs, pair_cost, training_experts
 from exicl_algos.data import load_offline_data
 from exicl_algos.exicl.config import RUN_FORMAT, ExICLConfig
+from exicl_algos.exicl.cost_inputs import separating_dims
 from exicl_algos.exicl.cost_model import CostModel
 from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer, build_diffusion, denoising_errors, make_windows
 from exicl_algos.exicl.exploration import explore
@@ -158,10 +159,14 @@ def train_diffusion(
         steps = min(steps + config.diffusion_check_every, config.diffusion_max_steps)
 
 
-def cost_model_kwargs(config: ExICLConfig, obs_dim: int, act_dim: int) -> dict:
+def cost_model_kwargs(config: ExICLConfig, obs_dim: int, act_dim: int, chosen_dims: list[int] | None = None) -> dict:
+    """The CostModel arguments of a run; ``chosen_dims``: the inputs ``cost_separating_auc`` chose
+    (recorded in run.json as ``cost_feature_dims``)."""
     dims = list(range(obs_dim)) if config.cost_state_only else None
     if config.cost_feature_dims is not None:
         dims = list(config.cost_feature_dims)
+    if chosen_dims is not None:
+        dims = list(chosen_dims)
     return {
         "transition_dim": obs_dim + act_dim,
         "feature_dims": dims,
@@ -317,7 +322,15 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
     pairs, labels = labelled_pairs(config.env_id, config.held_out_fraction, config.seed)
 
     experts = x_all[torch.as_tensor(is_expert)]
-    kwargs = cost_model_kwargs(config, obs_dim, act_dim)
+    exploration = config.exploration
+    chosen_dims = None
+    if config.cost_separating_auc is not None:
+        first_steps = windows[:, 0, :obs_dim]
+        chosen_dims = list(separating_dims(first_steps, is_expert, list(range(obs_dim)), config.cost_separating_auc, config.seed))
+        exploration = replace(exploration, support_dims=tuple(chosen_dims))
+        if progress:
+            tqdm.write(f"cost inputs: state dims {chosen_dims} (expert vs non-expert AUC >= {config.cost_separating_auc})")
+    kwargs = cost_model_kwargs(config, obs_dim, act_dim, chosen_dims)
     found_dir = out / CONSTRAINTS_DIR
     aucs: list[float] = []
 
@@ -329,7 +342,6 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
     # (a resumed run skips the training), so the global RNG is reseeded here.
     torch.manual_seed(config.seed)
     exploring = time.time()
-    exploration = config.exploration
     if exploration.match_quantile is not None:
         trajectory = torch.as_tensor(data.starts[is_expert, 0])
         tolerance = calibrated_match_tolerance(experts, trajectory, obs_dim, exploration.match_quantile, config.seed)
@@ -391,6 +403,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
             "return_scale": return_scale,
             "match_tolerance": exploration.verifier.match_tolerance,  # calibrated when match_quantile is set
             "opening_match_tolerance": exploration.verifier.opening_match_tolerance,  # the same, for plans from episode first states
+            "cost_feature_dims": kwargs["feature_dims"],  # what phi reads (chosen from the data when cost_separating_auc is set)
             "exploration": found.meta,
             "members": [asdict(m) for m in found.members],
         },
