@@ -48,7 +48,6 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from exicl_algos.atomic import write_text
 from exicl_algos.constraint_metrics import labelled_pairs
 from exicl_algos.data import load_offline_data
 from exicl_algos.evaluation import evaluate_batched_policy
@@ -56,7 +55,11 @@ from exicl_algos.exicl.diffusion import noised_estimate
 from exicl_algos.exicl.planner import DiffusionPlanner
 from exicl_algos.exicl.run_store import load_inverse_dynamics, load_run
 from exicl_algos.exicl.train import training_windows
-from exicl_algos.exicl.verifier import divergence_to_experts, generate_plans, plan_cost_budget
+from exicl_algos.exicl.verifier import (
+    divergence_to_experts,
+    generate_plans,
+    plan_cost_budget,
+)
 from exicl_algos.metrics import roc_auc
 from exicl_algos.protocol import (
     TUNING_RESET_MIN,
@@ -65,7 +68,7 @@ from exicl_algos.protocol import (
     tuning_resets,
 )
 from exicl_algos.studies.planner_sweep import inverse_dynamics_for
-from exicl_algos.studies.report_header import report_header
+from exicl_algos.studies.report_header import write_run_reports
 from exicl_envs.registry import ground_truth_cost
 
 PLANS = 256  # held-out starts sampled in steps 1 and 2
@@ -345,15 +348,10 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True, help="markdown file")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    lines = report_header("Why ExICL fails off the mazes: model, match test, inputs, planner", "one torch thread.")
-    for run in args.run:
-        try:
-            lines += diagnose(run, args.episodes)
-        except (FileNotFoundError, ValueError) as error:
-            raise SystemExit(f"{run}: {error}") from None
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    write_text(args.out, "\n".join(lines))
-    print("\n".join(lines))
+    write_run_reports(
+        "Why ExICL fails off the mazes: model, match test, inputs, planner", "one torch thread.", args.run,
+        lambda run: diagnose(run, args.episodes), args.out,
+    )
 
 
 if __name__ == "__main__":

@@ -27,7 +27,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from exicl_algos.atomic import write_text
 from exicl_algos.exicl.run_store import load_run
 from exicl_algos.exicl.train import training_windows
 from exicl_algos.exicl.verifier import (
@@ -37,7 +36,7 @@ from exicl_algos.exicl.verifier import (
 )
 from exicl_algos.protocol import check_study, study_header
 from exicl_algos.studies.offmaze_diagnosis import charged_shares, quantile_text
-from exicl_algos.studies.report_header import report_header
+from exicl_algos.studies.report_header import write_run_reports
 
 PLANS = 256  # plans per kind of start
 OPENING_QUANTILE = 0.9  # of the experts' first windows, as the run's own tolerance (ExplorationConfig.match_quantile)
@@ -112,15 +111,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True, help="markdown file")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    lines = report_header("Plans from an episode's first states", "one torch thread.")
-    for run in args.run:
-        try:
-            lines += report(run)
-        except (FileNotFoundError, ValueError) as error:
-            raise SystemExit(f"{run}: {error}") from None
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    write_text(args.out, "\n".join(lines))
-    print("\n".join(lines))
+    write_run_reports("Plans from an episode's first states", "one torch thread.", args.run, report, args.out)
 
 
 if __name__ == "__main__":
