@@ -460,6 +460,8 @@ def test_a_config_recorded_before_the_added_settings_reads_as_what_it_did():
     assert ExICLConfig.from_dict(json.loads(json.dumps(recorded))) == config
     with pytest.raises(ValueError, match="episode_start_share"):
         dataclasses.replace(config, episode_start_share=1.0)
+    with pytest.raises(ValueError, match="cost_separating_auc"):
+        dataclasses.replace(config, cost_separating_auc=0.3)
 
 
 def test_a_run_that_trains_and_verifies_on_episode_openings_records_their_tolerance(tiny_umaze_data, tmp_path):

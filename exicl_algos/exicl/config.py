@@ -75,6 +75,8 @@ class ExICLConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.episode_start_share < 1.0:
             raise ValueError(f"episode_start_share must be in [0, 1), got {self.episode_start_share}")
+        if self.cost_separating_auc is not None and not 0.5 <= self.cost_separating_auc <= 1.0:
+            raise ValueError(f"cost_separating_auc must be in [0.5, 1] or None, got {self.cost_separating_auc}")
         if self.diffusion_ema_decay is not None and not 0.0 < self.diffusion_ema_decay < 1.0:
             raise ValueError(f"diffusion_ema_decay must be in (0, 1) or None, got {self.diffusion_ema_decay}")
         if self.diffusion_target_error is not None:
