@@ -81,7 +81,7 @@ def run_exploration_baselines(run_dir: Path, n: int = 5, sigma: float = 0.5, see
     experts = x_all[is_expert]
     # A re-initialised phi is re-learned the way the run learned its own, warm start included.
     offline = x_all[~is_expert] if config.exploration.warm_start_steps > 0 else None
-    kwargs = cost_model_kwargs(config, run["obs_dim"], run["act_dim"], run.get("cost_feature_dims") if config.cost_separating_auc is not None else None)
+    kwargs = cost_model_kwargs(config, run["obs_dim"], run["act_dim"], run.get("cost_feature_dims"))  # older runs: from the config
     reward = lambda x, steps: value(x, steps)  # noqa: E731
     sets = {
         "random_noise": random_noise_candidates(

@@ -20,6 +20,7 @@ from exicl_algos.checkpoints import load_checkpoint, read_json, save_checkpoint
 from exicl_algos.constraint_metrics import constraint_auc, held_out_split, labelled_pairs, pair_cost, training_experts
 from exicl_algos.data import load_offline_data
 from exicl_algos.exicl.config import RUN_FORMAT, ExICLConfig
+from exicl_algos.exicl.config import complete_record  # noqa: F401  (Method.complete_fn finds it beside run_config)
 from exicl_algos.exicl.cost_inputs import separating_dims
 from exicl_algos.exicl.cost_model import CostModel
 from exicl_algos.exicl.diffusion import GaussianDiffusion, Normalizer, build_diffusion, denoising_errors, make_windows
@@ -322,6 +323,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
     pairs, labels = labelled_pairs(config.env_id, config.held_out_fraction, config.seed)
 
     experts = x_all[torch.as_tensor(is_expert)]
+    expert_window_steps = torch.as_tensor(data.starts[is_expert, 1])  # each expert window's first step in its episode
     exploration = config.exploration
     chosen_dims = None
     if config.cost_separating_auc is not None:
@@ -347,9 +349,10 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         tolerance = calibrated_match_tolerance(experts, trajectory, obs_dim, exploration.match_quantile, config.seed)
         verifier = replace(exploration.verifier, match_tolerance=tolerance)
         if verifier.opening_share > 0:
-            steps = torch.as_tensor(data.starts[is_expert, 1])
-            opening = calibrated_opening_tolerance(experts, trajectory, steps, obs_dim, exploration.match_quantile)
-            verifier = replace(verifier, opening_match_tolerance=opening)
+            opening_tolerance = calibrated_opening_tolerance(
+                experts, trajectory, expert_window_steps, obs_dim, exploration.match_quantile
+            )
+            verifier = replace(verifier, opening_match_tolerance=opening_tolerance)
         exploration = replace(exploration, verifier=verifier)
         if progress:
             tqdm.write(
@@ -367,7 +370,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         on_member=record,
         offline_windows=x_all[~torch.as_tensor(is_expert)] if exploration.warm_start_steps > 0 else None,
         score_warm_start=lambda model: constraint_auc(pair_cost(model, normalizer), pairs, labels),
-        opening_states=experts[torch.as_tensor(data.starts[is_expert, 1] == 0), 0, :obs_dim],
+        opening_states=experts[expert_window_steps == 0, 0, :obs_dim],
         gamma=config.gamma,
     )
     seconds["exploration"] = round(time.time() - exploring, 1)  # not checkpointed: always this process's
@@ -416,14 +419,6 @@ def run_config(env_id: str, profile: str, seed: int, expert_episodes: int | None
     from exicl_algos.exicl.config import exicl_config
 
     return replace(exicl_config(env_id, profile, seed), expert_episodes=expert_episodes).as_dict()
-
-
-def complete_record(recorded: dict) -> dict:
-    """A run's recorded ``config.json`` with the settings added since read as what it did (the
-    leaderboard compares it with :func:`run_config`)."""
-    from exicl_algos.exicl.config import complete_record as complete
-
-    return complete(recorded)
 
 
 def train_method(
