@@ -489,3 +489,10 @@ def test_a_run_whose_cost_inputs_are_chosen_from_the_data_records_and_uses_them(
     assert dims and set(dims) <= set(range(run["obs_dim"]))
     found = FeasibleSet.load(tmp_path / "run" / "constraints")
     assert list(found.models[0].feature_dims.tolist()) == dims
+    # The rule only chooses phi's inputs: the same run explores again without it, on the same models.
+    diffusion_before = load_checkpoint(tmp_path / "run" / "diffusion.pt")["step"]
+    others = tuple(d for d in range(run["obs_dim"]) if d not in dims)
+    run_exicl(dataclasses.replace(config, cost_separating_auc=None, cost_feature_dims=others), tmp_path / "run", progress=False)
+    rerun = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert others and rerun["cost_feature_dims"] == list(others)
+    assert load_checkpoint(tmp_path / "run" / "diffusion.pt")["step"] == diffusion_before

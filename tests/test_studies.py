@@ -131,3 +131,17 @@ def test_first_states_cycle_through_the_episodes_openings():
     assert torch.equal(starts[2], starts[0]) and torch.equal(starts[4], starts[0])
     with pytest.raises(ValueError, match="first step"):
         cycled_first_states(windows, np.array([1, 2, 3, 4]), observation_dim=2)
+
+
+def test_reexplore_overrides_refuse_fields_the_exploration_cannot_change():
+    from exicl_algos.exicl.config import ExICLConfig
+    from exicl_algos.studies.reexplore import CONFIG_FIELDS, parse_overrides
+
+    assert parse_overrides(["cost_separating_auc=0.9", "cost_hidden=[8, 8]"], ExICLConfig, CONFIG_FIELDS) == {
+        "cost_separating_auc": 0.9,
+        "cost_hidden": (8, 8),
+    }
+    with pytest.raises(SystemExit, match="diffusion_steps=3"):  # the trained models depend on it
+        parse_overrides(["diffusion_steps=3"], ExICLConfig, CONFIG_FIELDS)
+    with pytest.raises(SystemExit, match="must be JSON"):
+        parse_overrides(["cost_separating_auc=high"], ExICLConfig, CONFIG_FIELDS)

@@ -250,7 +250,15 @@ def train_inverse_dynamics(
 # ExICLConfig fields only the evaluation planner reads: a finished run takes new values without re-exploring.
 PLANNER_ONLY_FIELDS = ("planner",)
 # ExICLConfig fields the trained models do not depend on (phi is made anew by every exploration).
-EXPLORATION_ONLY_FIELDS = ("exploration", *PLANNER_ONLY_FIELDS, "cost_hidden", "cost_state_only", "cost_feature_dims", "cost_fourier_octaves")
+EXPLORATION_ONLY_FIELDS = (
+    "exploration",
+    *PLANNER_ONLY_FIELDS,
+    "cost_hidden",
+    "cost_state_only",
+    "cost_feature_dims",
+    "cost_fourier_octaves",
+    "cost_separating_auc",
+)
 
 
 def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> FeasibleSet:

@@ -7,6 +7,7 @@ training and explores again under the overridden exploration / verifier fields::
     python -m exicl_algos.studies.reexplore --run runs/dev/umaze --out runs/dev/umaze_tight \
         --verifier match_tolerance=0.3 --exploration 'deltas=[0.0, 0.05]' --threads 1
 
+``--config`` sets ExICLConfig's own exploration fields (``cost_separating_auc=0.9``).
 Values are JSON (``0.5``, ``[0.0, 0.05]``, ``null``). Score the result with
 ``exicl_algos/studies/exicl_report.py --run OUT --per-member``.
 
@@ -36,15 +37,19 @@ from exicl_algos.exicl.run_store import (
     VALUE_FILE,
     read_config,
 )
-from exicl_algos.exicl.train import run_exicl
+from exicl_algos.exicl.config import ExICLConfig
+from exicl_algos.exicl.train import EXPLORATION_ONLY_FIELDS, run_exicl
 from exicl_algos.exicl.verifier import VerifierConfig
 
+# ExICLConfig's own fields an exploration may change (the nested configs have their own options).
+CONFIG_FIELDS = tuple(name for name in EXPLORATION_ONLY_FIELDS if name not in ("exploration", "planner"))
 TRAINED_FILES = (CONFIG_FILE, NORMALIZER_FILE, DIFFUSION_FILE, VALUE_FILE, INVERSE_DYNAMICS_FILE)
 
 
-def parse_overrides(pairs: list[str], target: type) -> dict:
-    """``["name=json", ...]`` -> ``{name: value}``, refusing names ``target`` does not have."""
-    known = {f.name for f in fields(target)}
+def parse_overrides(pairs: list[str], target: type, only: tuple[str, ...] | None = None) -> dict:
+    """``["name=json", ...]`` -> ``{name: value}``, refusing names ``target`` does not have
+    (or, given ``only``, names outside it)."""
+    known = {f.name for f in fields(target)} & set(only or [f.name for f in fields(target)])
     out = {}
     for pair in pairs:
         name, sep, raw = pair.partition("=")
@@ -64,6 +69,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True, help="new run directory (must not exist)")
     parser.add_argument("--verifier", nargs="*", default=[], help="VerifierConfig overrides NAME=JSON")
     parser.add_argument("--exploration", nargs="*", default=[], help="ExplorationConfig overrides NAME=JSON")
+    parser.add_argument("--config", nargs="*", default=[], help=f"ExICLConfig overrides NAME=JSON, NAME one of {list(CONFIG_FIELDS)}")
     parser.add_argument("--cost-dims", type=int, nargs="+", default=None, help="phi reads these dims of x_t only")
     parser.add_argument("--cost-fourier-octaves", type=int, default=None, help="phi also sees sin/cos of its inputs")
     parser.add_argument("--last-weights", action="store_true", help="use the diffusion model's last weights, not their average")
@@ -80,6 +86,7 @@ def main() -> None:
     exploration = replace(
         config.exploration, verifier=verifier, **parse_overrides(args.exploration, ExplorationConfig)
     )
+    config = replace(config, **parse_overrides(args.config, ExICLConfig, CONFIG_FIELDS))
     if args.cost_dims is not None:
         config = replace(config, cost_feature_dims=tuple(args.cost_dims))
     if args.cost_fourier_octaves is not None:
