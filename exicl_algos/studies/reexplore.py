@@ -28,6 +28,7 @@ import torch
 
 from exicl_algos.atomic import write_json
 from exicl_algos.checkpoints import load_checkpoint, save_checkpoint
+from exicl_algos.exicl.config import ExICLConfig
 from exicl_algos.exicl.exploration import ExplorationConfig
 from exicl_algos.exicl.run_store import (
     CONFIG_FILE,
@@ -37,7 +38,6 @@ from exicl_algos.exicl.run_store import (
     VALUE_FILE,
     read_config,
 )
-from exicl_algos.exicl.config import ExICLConfig
 from exicl_algos.exicl.train import EXPLORATION_ONLY_FIELDS, run_exicl
 from exicl_algos.exicl.verifier import VerifierConfig
 
