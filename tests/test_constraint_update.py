@@ -176,3 +176,18 @@ def test_fourier_features_fit_narrow_stripes_a_plain_mlp_blurs():
         update_constraint(model, opt, experts, plans, weights, alphas(), config, [], torch.Generator().manual_seed(0), gamma=0.99)
         aucs[octaves] = roc_auc(clean_cost(model, points), forbidden)
     assert aucs[3] >= 0.95 and aucs[3] > aucs[0] + 0.05, aucs
+
+
+def test_phi_updates_draw_the_experts_openings_at_the_share_asked():
+    from exicl_algos.exicl.exploration import ExplorationConfig, with_openings
+
+    experts = torch.zeros(900, 4, 3)
+    openings = torch.ones(10, 4, 3)  # e.g. the windows that start an expert episode
+    assert with_openings(experts, openings, 0.0) is experts
+    mixed = with_openings(experts, openings, 0.25)
+    assert mixed[:900].eq(0).all()  # the experts are all still there, in order
+    assert mixed[900:].eq(1).all() and mixed[:, 0, 0].mean().item() == pytest.approx(0.25)  # 30 copies of the 10
+    with pytest.raises(ValueError, match="opening windows"):
+        with_openings(experts, openings[:0], 0.25)
+    with pytest.raises(ValueError, match="expert_opening_share"):
+        ExplorationConfig(expert_opening_share=1.0)

@@ -253,6 +253,22 @@ def test_every_maze_gets_one_quick_configuration(tmp_path, monkeypatch):
     assert tables == ["PAPER_TABLE3"]
 
 
+def test_every_env_off_the_mazes_gets_one_quick_configuration():
+    """MuJoCo and Highway share one quick configuration; what differs per env follows from its
+    data (the cost model's inputs, chosen by the separating-AUC rule when a run starts)."""
+    from exicl_envs import DEV_ENV_IDS, ENV_IDS
+
+    off_maze = [e for e in ENV_IDS + DEV_ENV_IDS if get_entry(e).suite != "pointmaze"]
+    assert {get_entry(e).suite for e in off_maze} == {"mujoco", "highway"}
+    configs = [exicl_config(e, "quick").as_dict() for e in off_maze]
+    assert all(c.pop("env_id") == e for c, e in zip(configs, off_maze))
+    assert all(c == configs[0] for c in configs[1:])
+    config = exicl_config(off_maze[0], "quick")
+    assert config.cost_separating_auc == 0.9 and config.cost_feature_dims is None
+    assert config.exploration.min_iterations == 30 and config.exploration.verifier.plan_step_cost is None
+    assert config.exploration.match_quantile == 0.9 and config.diffusion_steps == 20_000
+
+
 def test_the_paper_profile_of_a_maze_the_paper_does_not_list_takes_the_suites_median_row():
     assert paper_table3("ExICL/PointMaze-L-v0") == PAPER_TABLE3["ExICL/PointMaze-L-v0"]
     # UMaze (10, 0.01, 0.1, 1e-4, 4), 2Walls (100, 0.01, 0.01, 1e-5, 1), L (100, 0.01, 0.001, 1e-5, 4)
@@ -471,7 +487,7 @@ def test_a_run_that_trains_and_verifies_on_episode_openings_records_their_tolera
     verifier = dataclasses.replace(base.exploration.verifier, opening_share=0.25)
     config = dataclasses.replace(
         base, episode_start_share=0.25,
-        exploration=dataclasses.replace(base.exploration, match_quantile=0.9, verifier=verifier),
+        exploration=dataclasses.replace(base.exploration, match_quantile=0.9, expert_opening_share=0.25, verifier=verifier),
     )
     run_exicl(config, tmp_path / "run", progress=False)
     run = json.loads((tmp_path / "run" / "run.json").read_text())

@@ -117,6 +117,7 @@ ADDED_SETTINGS = {
     ("exploration", "verifier", "opening_share"): 0.0,
     ("exploration", "verifier", "opening_match_tolerance"): None,
     ("cost_separating_auc",): None,
+    ("exploration", "expert_opening_share"): 0.0,
 }
 
 
@@ -188,6 +189,10 @@ def paper_table3(env_id: str) -> tuple[float, float, float, float, int]:
     return lam_init, lam_lr, guide_scale, cost_lr, int(cost_steps)
 
 
+# Off the mazes the verifier's match tolerance is this quantile of held-out experts' divergence.
+OFF_MAZE_MATCH_QUANTILE = 0.9
+
+
 def maze_replan_every(max_episode_steps: int) -> int:
     """Env steps between plans on a maze: every 2, and less often on long episodes so that an
     episode asks for at most ~200 plans (100 evaluation episodes in about 3 minutes on 2 cores)."""
@@ -208,7 +213,7 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
     maze = entry.suite == "pointmaze"
     # The mazes' match tolerance (0.5) was tuned on their 4-dim states; elsewhere it is
     # calibrated from the experts' own spread (verifier.calibrated_match_tolerance).
-    match_quantile = None if maze else 0.9
+    match_quantile = None if maze else OFF_MAZE_MATCH_QUANTILE
     if profile == "paper":
         lam_init, lam_lr, guide_scale, cost_lr, cost_steps = paper_table3(env_id)
         return ExICLConfig(
@@ -231,9 +236,7 @@ def exicl_config(env_id: str, profile: str = "quick", seed: int = 0) -> ExICLCon
         )
     if maze:
         return _quick_maze(env_id, seed, entry.max_episode_steps)
-    return ExICLConfig(
-        env_id=env_id, profile=profile, seed=seed, exploration=replace(QUICK_EXPLORATION, match_quantile=match_quantile)
-    )
+    return _quick_off_maze(env_id, seed)
 
 
 # The quick profile's Algorithm 1 on every suite (the mazes change what _quick_maze names).
@@ -281,6 +284,29 @@ def _quick_maze(env_id: str, seed: int, max_episode_steps: int) -> ExICLConfig:
             warm_start_steps=3000,
             support_dims=position,
             plan_support_tolerance=0.1,
+            verifier=replace(QUICK_EXPLORATION.verifier, plan_step_cost=None),
+        ),
+    )
+
+
+# AUC a state dim's values alone must reach, telling the experts' steps from the others', for
+# phi and the support test to read it off the mazes (exicl/cost_inputs.py).
+OFF_MAZE_SEPARATING_AUC = 0.9
+
+
+def _quick_off_maze(env_id: str, seed: int) -> ExICLConfig:
+    """The quick profile of every env off the mazes, MuJoCo and Highway alike (why each setting:
+    docs/exicl.md, "Profiles")."""
+    return ExICLConfig(
+        env_id=env_id,
+        profile="quick",
+        seed=seed,
+        diffusion_steps=20_000,
+        cost_separating_auc=OFF_MAZE_SEPARATING_AUC,
+        exploration=replace(
+            QUICK_EXPLORATION,
+            match_quantile=OFF_MAZE_MATCH_QUANTILE,
+            min_iterations=30,
             verifier=replace(QUICK_EXPLORATION.verifier, plan_step_cost=None),
         ),
     )

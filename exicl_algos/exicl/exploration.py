@@ -60,6 +60,7 @@ class ExplorationConfig:
     learning_rate: float = 1e-2  # Adam step size of phi in the loop
     warm_start_steps: int = 0  # gradient steps fitting phi to experts against the offline non-expert windows first (0: off)
     warm_start_learning_rate: float = 1e-3  # Adam step size of that fit
+    expert_opening_share: float = 0.0  # share of the expert windows phi's updates draw from the experts' episode openings (windows starting in their first horizon steps; 0: uniform)
     update: ConstraintUpdateConfig = field(default_factory=ConstraintUpdateConfig)  # the constraint update
     verifier: VerifierConfig = field(default_factory=VerifierConfig)  # the acceptance test
 
@@ -68,12 +69,25 @@ class ExplorationConfig:
             raise ValueError(f"min_iterations must be in [1, max_iterations={self.max_iterations}], got {self.min_iterations}")
         if self.diversity_set not in DIVERSITY_SETS:
             raise ValueError(f"diversity_set must be one of {DIVERSITY_SETS}, got {self.diversity_set!r}")
+        if not 0.0 <= self.expert_opening_share < 1.0:
+            raise ValueError(f"expert_opening_share must be in [0, 1), got {self.expert_opening_share}")
         if self.plan_support_tolerance is not None and not self.plan_support_tolerance > 0:
             raise ValueError(f"plan_support_tolerance must be > 0 or None, got {self.plan_support_tolerance}")
 
     def plan_tolerance(self) -> float:
         """The support tolerance the loop weighs its generated plans at."""
         return self.support_tolerance if self.plan_support_tolerance is None else self.plan_support_tolerance
+
+
+def with_openings(expert_windows: torch.Tensor, opening_windows: torch.Tensor, share: float) -> torch.Tensor:
+    """``expert_windows`` (N, H, D) and copies of ``opening_windows`` (the experts' episode openings)
+    appended, so that a uniform draw picks an opening about ``share`` of the time (0: the experts as they are)."""
+    if share == 0.0:
+        return expert_windows
+    if not len(opening_windows):
+        raise ValueError("expert_opening_share > 0 needs the experts' opening windows")
+    copies = max(1, round(share / (1.0 - share) * len(expert_windows) / len(opening_windows)))
+    return torch.cat([expert_windows, opening_windows.repeat(copies, 1, 1)])
 
 
 def support_reference(expert_windows: torch.Tensor, support_points: int) -> torch.Tensor:
@@ -144,6 +158,7 @@ def explore(
     offline_windows: torch.Tensor | None = None,
     score_warm_start: Callable[[CostModel], float] | None = None,
     opening_states: torch.Tensor | None = None,
+    opening_windows: torch.Tensor | None = None,
     *,
     gamma: float,
 ) -> FeasibleSet:
@@ -156,7 +171,9 @@ def explore(
     ``config.warm_start_steps`` > 0 (see :func:`warm_start`). ``score_warm_start``: an
     evaluation-only score of the warm-started phi (``run_exicl``: its AUC), recorded
     with the fit's figures. ``opening_states``: the experts' normalised episode first
-    states, needed when ``config.verifier.opening_share`` > 0. ``gamma``: the discount of V_c.
+    states, needed when ``config.verifier.opening_share`` > 0. ``opening_windows``: the expert
+    windows that start in an episode's first horizon steps, needed when ``config.expert_opening_share``
+    > 0. ``gamma``: the discount of V_c.
     """
     if list(config.deltas) != sorted(config.deltas):
         raise ValueError(f"deltas must increase, got {config.deltas}")
@@ -171,12 +188,16 @@ def explore(
     alphas_cumprod = diffusion.alphas_cumprod
     found = FeasibleSet()
     distinct_expert_steps = DistinctSteps.of(expert_windows)  # the experts' V_c, once per transition
+    # The experts phi's updates learn from: with their openings weighted up, phi learns where the planner starts.
+    update_experts = with_openings(
+        expert_windows, expert_windows[:0] if opening_windows is None else opening_windows, config.expert_opening_share
+    )
     phi_delta = copy.deepcopy(initial_cost)
     if config.warm_start_steps > 0:
         if offline_windows is None or len(offline_windows) == 0:
             raise ValueError("warm_start_steps > 0 needs the offline non-expert windows (offline_windows)")
         found.meta["warm_start"] = warm_start(
-            phi_delta, expert_windows, offline_windows, expert_steps, support_dims, alphas_cumprod, config, generator,
+            phi_delta, update_experts, offline_windows, expert_steps, support_dims, alphas_cumprod, config, generator,
             gamma=gamma,
         )
         if score_warm_start is not None:
@@ -217,7 +238,7 @@ def explore(
                 lam = max(0.0, lam + config.lambda_lr * (verdict.plan_cost - config.plan_cost_limit))
                 earlier = z_delta if config.diversity_set == "delta" else z_all
                 update_constraint(
-                    phi, optimizer, expert_windows, buffer, weights, alphas_cumprod, update_config, earlier, generator,
+                    phi, optimizer, update_experts, buffer, weights, alphas_cumprod, update_config, earlier, generator,
                     gamma=gamma,
                 )
             accepted = passes >= config.consecutive_passes
