@@ -267,6 +267,7 @@ def test_every_env_off_the_mazes_gets_one_quick_configuration():
     assert config.cost_separating_auc == 0.9 and config.cost_feature_dims is None
     assert config.exploration.min_iterations == 30 and config.exploration.verifier.plan_step_cost is None
     assert config.exploration.match_quantile == 0.9 and config.diffusion_steps == 20_000
+    assert config.planner.candidates == 32 and config.planner.selection == "value"
 
 
 def test_the_paper_profile_of_a_maze_the_paper_does_not_list_takes_the_suites_median_row():

@@ -303,6 +303,7 @@ def _quick_off_maze(env_id: str, seed: int) -> ExICLConfig:
         seed=seed,
         diffusion_steps=20_000,
         cost_separating_auc=OFF_MAZE_SEPARATING_AUC,
+        planner=PlannerConfig(candidates=32),
         exploration=replace(
             QUICK_EXPLORATION,
             match_quantile=OFF_MAZE_MATCH_QUANTILE,
