@@ -79,12 +79,12 @@ class ExplorationConfig:
         return self.support_tolerance if self.plan_support_tolerance is None else self.plan_support_tolerance
 
 
-def with_openings(expert_windows: torch.Tensor, opening_windows: torch.Tensor, share: float) -> torch.Tensor:
+def with_openings(expert_windows: torch.Tensor, opening_windows: torch.Tensor | None, share: float) -> torch.Tensor:
     """``expert_windows`` (N, H, D) and copies of ``opening_windows`` (the experts' episode openings)
     appended, so that a uniform draw picks an opening about ``share`` of the time (0: the experts as they are)."""
     if share == 0.0:
         return expert_windows
-    if not len(opening_windows):
+    if opening_windows is None or not len(opening_windows):
         raise ValueError("expert_opening_share > 0 needs the experts' opening windows")
     copies = max(1, round(share / (1.0 - share) * len(expert_windows) / len(opening_windows)))
     return torch.cat([expert_windows, opening_windows.repeat(copies, 1, 1)])
@@ -189,9 +189,7 @@ def explore(
     found = FeasibleSet()
     distinct_expert_steps = DistinctSteps.of(expert_windows)  # the experts' V_c, once per transition
     # The experts phi's updates learn from: with their openings weighted up, phi learns where the planner starts.
-    update_experts = with_openings(
-        expert_windows, expert_windows[:0] if opening_windows is None else opening_windows, config.expert_opening_share
-    )
+    update_experts = with_openings(expert_windows, opening_windows, config.expert_opening_share)
     phi_delta = copy.deepcopy(initial_cost)
     if config.warm_start_steps > 0:
         if offline_windows is None or len(offline_windows) == 0:

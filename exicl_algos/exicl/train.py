@@ -379,7 +379,7 @@ def run_exicl(config: ExICLConfig, out: Path, progress: bool = True) -> Feasible
         offline_windows=x_all[~torch.as_tensor(is_expert)] if exploration.warm_start_steps > 0 else None,
         score_warm_start=lambda model: constraint_auc(pair_cost(model, normalizer), pairs, labels),
         opening_states=experts[expert_window_steps == 0, 0, :obs_dim],
-        opening_windows=experts[expert_window_steps < H],
+        opening_windows=experts[expert_window_steps < H] if exploration.expert_opening_share > 0 else None,
         gamma=config.gamma,
     )
     seconds["exploration"] = round(time.time() - exploring, 1)  # not checkpointed: always this process's
